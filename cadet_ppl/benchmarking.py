@@ -1,0 +1,65 @@
+"""Shared benchmark harness: time a callable, print a table, write JSON.
+
+Every ``cadet bench ...`` command writes
+``{"results": [{"name", "params", "p50_us", "p99_us", "samples", ...}]}``.
+Benchmarks measure; tests never assert wall-clock times.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable, Iterable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+
+def time_calls(
+    fn: Callable[[int], Any], samples: int = 500, warmup: int = 20
+) -> dict[str, float | int]:
+    """Call ``fn(i)`` ``warmup + samples`` times; return p50/p99 in microseconds.
+
+    ``fn`` receives the call index so it can vary its inputs every call.
+    """
+    for i in range(warmup):
+        fn(i)
+    ts = np.empty(samples)
+    for i in range(samples):
+        t0 = time.perf_counter_ns()
+        fn(warmup + i)
+        ts[i] = (time.perf_counter_ns() - t0) / 1e3
+    return {
+        "p50_us": float(np.percentile(ts, 50)),
+        "p99_us": float(np.percentile(ts, 99)),
+        "samples": int(samples),
+    }
+
+
+def result(name: str, params: dict[str, Any], timing: dict[str, Any], **extra: Any) -> dict:
+    """One result row in the shared JSON format."""
+    row = {"name": name, "params": dict(params), **timing}
+    row.update(extra)
+    return row
+
+
+def print_table(rows: Iterable[dict]) -> None:
+    """Print result rows as an aligned table."""
+    rows = list(rows)
+    print(f"{'name':<28} {'params':<34} {'p50_us':>10} {'p99_us':>10} {'samples':>8}")
+    for r in rows:
+        params = ",".join(f"{k}={v}" for k, v in r["params"].items())
+        print(f"{r['name']:<28} {params:<34} {r['p50_us']:>10.1f} {r['p99_us']:>10.1f} "
+              f"{r['samples']:>8d}")
+
+
+def write_json(rows: Iterable[dict], path: str | Path | None, **top: Any) -> None:
+    """Write ``{"results": rows, **top}`` to ``path`` atomically (no half-written file)."""
+    if path is None:
+        return
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps({"results": list(rows), **top}, indent=2))
+    tmp.replace(path)

@@ -1,0 +1,79 @@
+"""The ``cadet`` command line.
+
+Each sub-command lives in the module that owns it and exposes
+``main(argv: list[str]) -> int`` with its own argparse parser; this file only
+dispatches, so ``cadet --help`` stays fast (no torch import) and each package
+owns its commands. Bad input (``ValueError``) prints one clear line to stderr
+and exits with status 2; nothing half-written is left behind by the commands.
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+import sys
+
+# command words -> "module:function"
+COMMANDS: dict[tuple[str, ...], tuple[str, str]] = {
+    ("run",): ("cadet_ppl.run_cmd:main", "run one simulated trial (the main job)"),
+    ("eval", "modes"): ("cadet_ppl.experiments.modes:main", "mode-identification tables"),
+    ("eval", "manipulation"): ("cadet_ppl.experiments.manipulation:main",
+                               "component ablations (§VII-F)"),
+    ("eval", "baselines"): ("cadet_ppl.experiments.baselines_eval:main",
+                            "comparison with existing methods (§VII-G)"),
+    ("eval", "robustness"): ("cadet_ppl.experiments.robustness:main",
+                             "GP contamination, reachability, mode switches"),
+    ("eval", "all"): ("cadet_ppl.experiments.all_eval:main", "every simulated table and figure"),
+    ("bench", "inference"): ("cadet_ppl.bench_inference:main", "belief, EIG and GP timings"),
+    ("bench", "mpc"): ("ocp.bench:main", "MPC backend timings"),
+    ("bench", "sim"): ("sim2d.bench:main", "simulator speed and settling"),
+    ("codegen",): ("ocp.codegen_cli:main", "generate the MPC's C code"),
+    ("view",): ("viz.cli:main", "replay a trial directory in the browser"),
+    ("dvrk", "run"): ("cadet_ppl.dvrk.cli:run_main", "run CADeT on a dVRK"),
+    ("dvrk", "fake"): ("cadet_ppl.dvrk.cli:fake_main", "a protocol-faithful fake streamer"),
+    ("calibrate",): ("cadet_ppl.calibration:main", "infer λ_b, R_noise, switch rate from logs"),
+    ("smooth",): ("cadet_ppl.smoothing:main", "offline mode smoothing of a trial log"),
+}
+
+
+def _usage() -> str:
+    lines = ["usage: cadet COMMAND [options]   (cadet COMMAND --help for details)", "", "commands:"]
+    for words, (_, help_) in COMMANDS.items():
+        lines.append(f"  {' '.join(words):<20} {help_}")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``cadet`` console script."""
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help"):
+        print(_usage())
+        return 0 if argv else 2
+    for n in (2, 1):
+        key = tuple(argv[:n])
+        if key in COMMANDS:
+            target, _ = COMMANDS[key]
+            rest = argv[n:]
+            break
+    else:
+        print(f"cadet: unknown command {' '.join(argv[:2])!r}\n\n{_usage()}", file=sys.stderr)
+        return 2
+    mod_name, func_name = target.split(":")
+    try:
+        func = getattr(importlib.import_module(mod_name), func_name)
+    except (ImportError, AttributeError) as exc:
+        print(f"cadet {' '.join(key)}: not available ({exc})", file=sys.stderr)
+        return 2
+    try:
+        return int(func(rest) or 0)
+    except ValueError as exc:
+        print(f"cadet {' '.join(key)}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"cadet {' '.join(key)}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

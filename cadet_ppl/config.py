@@ -1,0 +1,145 @@
+"""Controller configuration: one frozen dataclass with the paper's defaults.
+
+Every field defaults to the value the paper uses in all of its experiments
+(§IV-B, §V-C, §VI-C, §VII). Departures from the paper are options whose
+defaults reproduce the paper's behaviour. Load from TOML with
+:func:`load_config` (a ``[controller]`` table or a flat table).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+POLICIES = ("eig", "mi", "random", "none")
+BELIEF_BACKENDS = ("compiled", "pyro")
+PLANNER_BACKENDS = ("ipopt", "osqp", "codegen")
+VARIANTS = ("full", "no_mode_conditioning", "hard_mode_mpc", "jacobian_coupling", "direct_gp_update")
+
+
+@dataclass(frozen=True)
+class CadetConfig:
+    """Parameters of Algorithm 1. Units: millimetres, seconds, nats."""
+
+    entropy_threshold: float = 0.25
+    """H_th (nat): probe while the belief entropy exceeds this (§III-B)."""
+    n_initial_probes: int = 10
+    """N_0: bounded probes buffered to fit the nominal proxy response (§IV-C)."""
+    lambda_b: float = 0.4
+    """λ_b in (0, 1): blocked-response attenuation of P_stiff (eq. L=2)."""
+    jacobian_window: int = 10
+    """N_J: sliding window of Coupled-gated pairs for the local Jacobian (§IV-B)."""
+    gp_gate_belief: float = 0.85
+    """β_GP: Coupled belief required to admit an observation into the GP (§IV-B)."""
+    gp_gate_count: int = 5
+    """N_GP: consecutive updates with b(τ=1) > β_GP before the GP is updated (§IV-B)."""
+    n_candidates: int = 12
+    """N_c: candidate probe directions evaluated per probing step (eq. sample_based_approx)."""
+    probe_magnitude_mm: float = 5.0
+    """ε_probe (mm): magnitude of every probing action (eq. eig_action)."""
+    settle_error_mm: float = 5.0
+    """ε_p (mm): shape-error settlement threshold (eq. settlement_condition)."""
+    settle_command_mm: float = 0.6
+    """ε_u (mm): command-norm settlement threshold (eq. settlement_condition)."""
+    settle_cycles: int = 20
+    """N_s: consecutive cycles the settlement condition must hold."""
+    policy: str = "eig"
+    """Probe selection: eig (paper's moment-matched score), mi (calibrated mutual
+    information), random (uniform, the paper's ablation) or none (only the N_0
+    initial probes: the paper's no-additional-probing variant)."""
+    belief_backend: str = "compiled"
+    """compiled (closed-form, tested against Pyro to 1e-9) or pyro (enumeration)."""
+    transition_epsilon: float = 0.0
+    """Per-cycle probability of leaving a mode (sticky HMM predict step). 0 is the
+    paper's local persistence without a transition model. Departure when > 0."""
+    target_noise_mm: float = 0.3
+    """sqrt of the diagonal of R_noise (mm): effective target-response noise (eq. L=0)."""
+    horizon: int = 10
+    """T: MPC prediction horizon (eq. qp)."""
+    control_weight: float = 0.05
+    """r in R = r·I of the MPC (eq. qp); Q = I."""
+    u_max_mm: float = 5.0
+    """Per-cycle command bound |u_k|_inf (mm). Beyond the paper (its QP is unconstrained)."""
+    workspace_mm: float = 40.0
+    """Half-width of the workspace box around the grasp start (mm). Beyond the paper."""
+    planner: str = "ipopt"
+    """MPC backend: ipopt (default, falls back to osqp then hold), osqp or codegen."""
+    broyden_alpha: float = 0.5
+    """α of the proxy-Jacobian (Broyden) update of Ĵ_g (Navarro-Alarcon et al. 2013)."""
+    variant: str = "full"
+    """Component-ablation variant (§VII-F): full, no_mode_conditioning, hard_mode_mpc,
+    jacobian_coupling, direct_gp_update (§VII-E)."""
+    max_cycles: int = 400
+    """Trial time limit in control cycles."""
+    extra: dict[str, Any] = field(default_factory=dict, compare=False, hash=False)
+    """Free-form additions a plug-in may read; ignored by the core."""
+
+    def __post_init__(self) -> None:
+        _check_config(self)
+
+    def replace(self, **changes: Any) -> CadetConfig:
+        """A copy with ``changes`` applied (validated)."""
+        return dataclasses.replace(self, **changes)
+
+
+def _check_config(c: CadetConfig) -> None:
+    def bad(name: str, expected: str) -> ValueError:
+        return ValueError(f"CadetConfig.{name}={getattr(c, name)!r}: expected {expected}")
+
+    for name in ("entropy_threshold", "probe_magnitude_mm", "settle_error_mm",
+                 "settle_command_mm", "target_noise_mm", "control_weight", "u_max_mm",
+                 "workspace_mm"):
+        v = getattr(c, name)
+        if not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+            raise bad(name, "a finite number > 0")
+    for name in ("n_initial_probes", "jacobian_window", "gp_gate_count", "n_candidates",
+                 "settle_cycles", "horizon", "max_cycles"):
+        v = getattr(c, name)
+        if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+            raise bad(name, "an integer >= 1")
+    if not (0.0 < c.lambda_b < 1.0):
+        raise bad("lambda_b", "a number in the open interval (0, 1)")
+    if not (0.0 < c.gp_gate_belief < 1.0):
+        raise bad("gp_gate_belief", "a number in (0, 1)")
+    if not (0.0 <= c.transition_epsilon < 0.5):
+        raise bad("transition_epsilon", "a number in [0, 0.5)")
+    if not (0.0 < c.broyden_alpha <= 1.0):
+        raise bad("broyden_alpha", "a number in (0, 1]")
+    if c.policy not in POLICIES:
+        raise bad("policy", f"one of {', '.join(POLICIES)}")
+    if c.belief_backend not in BELIEF_BACKENDS:
+        raise bad("belief_backend", f"one of {', '.join(BELIEF_BACKENDS)}")
+    if c.planner not in PLANNER_BACKENDS:
+        raise bad("planner", f"one of {', '.join(PLANNER_BACKENDS)}")
+    if c.variant not in VARIANTS:
+        raise bad("variant", f"one of {', '.join(VARIANTS)}")
+
+
+def config_from_mapping(data: dict[str, Any], *, source: str = "config") -> CadetConfig:
+    """Build a :class:`CadetConfig` from a mapping; unknown keys are an error."""
+    known = {f.name for f in dataclasses.fields(CadetConfig)}
+    unknown = sorted(set(data) - known)
+    if unknown:
+        raise ValueError(f"{source}: unknown controller field(s) {unknown}; known: {sorted(known)}")
+    return CadetConfig(**data)
+
+
+def load_config(path: str | Path, base: CadetConfig | None = None) -> CadetConfig:
+    """Load a TOML file (``[controller]`` table, or top level) over ``base``."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"{path}: malformed TOML: {exc}") from exc
+    except OSError as exc:
+        raise ValueError(f"{path}: cannot read: {exc}") from exc
+    table = data.get("controller", data)
+    if not isinstance(table, dict):
+        raise ValueError(f"{path}: [controller] must be a table")
+    merged = dataclasses.asdict(base or CadetConfig())
+    merged.update(table)
+    return config_from_mapping(merged, source=str(path))

@@ -1,0 +1,9 @@
+"""Shared test setup: single-threaded torch (100x faster on a busy 2-core box)."""
+
+import os
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import torch  # noqa: E402
+
+torch.set_num_threads(1)
