@@ -1,0 +1,318 @@
+"""Algorithm 1 of the paper: causal-aware indirect manipulation.
+
+:class:`CadetController` talks to any :class:`~cadet_ppl.plant.Plant` through
+observations only (it never reads ground truth). One call to :meth:`step`
+is one control cycle: it digests the response 𝒴_{t-1} = [Δg; Δp] to the last
+command and returns the next :class:`Command`.
+
+Per cycle (Algorithm 1):
+
+1. initial phase (q_n = 0): buffer (u, 𝒴); after N_0 bounded probes fit P_n
+   (A_n, Σ_n), build P_stiff with λ_b, replay the buffer through the belief and
+   seed the GP with the buffered samples that pass the Coupled confidence gate;
+2. otherwise the Bayes update (eq. bayes) from eqs. (L=0)–(L=2), the gate
+   counter n_GP and, when n_GP ≥ N_GP, the GP update (eq. gp_posterior);
+3. if H(b) > H_th: an information-guided probe (eq. eig_action,
+   eq. sample_based_approx); else the belief-weighted MPC (eq. qp) with
+   M_t = b_t(τ=1) μ_t(g_t) Ĵ_g,t, and the settlement counter
+   (eq. settlement_condition) that ends the trial with a hold.
+
+Departures from the paper, each an option whose default is the paper:
+``transition_epsilon`` (sticky-HMM predict step), the MPC constraints
+(``u_max_mm``, ``workspace_mm``; the paper's QP is unconstrained), and the
+``variant`` ablations of §VII-E/§VII-F. Guards that the paper does not
+discuss and that never change a valid command: non-finite observations are
+skipped (the cycle holds), and every emitted command is clipped to the box
+|u|∞ ≤ u_max — a command outside its limits is never emitted.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from cadet_ppl.belief import ModeBelief
+from cadet_ppl.config import CadetConfig
+from cadet_ppl.jacobian_gp import AdhesionJacobianGP, CoupledGate
+from cadet_ppl.likelihood import CompiledLikelihood
+from cadet_ppl.metrics import shape_error
+from cadet_ppl.plant import Observation
+from cadet_ppl.probing import Prober
+from cadet_ppl.proxy_jacobian import BroydenJacobian
+from cadet_ppl.proxy_response import fit_proxy_response
+
+Array = NDArray[np.float64]
+KIND_PROBE, KIND_TASK, KIND_HOLD = "probe", "task", "hold"
+MAX_LOST_CYCLES = 3
+"""After this many consecutive cycles with non-finite features the controller
+reports ``lost_features`` in its diagnostics (it holds on every such cycle)."""
+
+
+@dataclass(frozen=True)
+class Command:
+    """One cycle's output.
+
+    Attributes:
+        u: (m,) incremental grasper command (mm), always inside the box |u|∞ ≤ u_max.
+        kind: "probe", "task" or "hold".
+        diagnostics: belief, entropy, error, planner backend/status, probe score, phase.
+    """
+
+    u: Array
+    kind: str
+    diagnostics: dict[str, Any] = field(default_factory=dict)
+
+
+class CadetController:
+    """The CADeT controller (Algorithm 1).
+
+    Args:
+        config: the parameters (paper defaults).
+        n_g, n_p, m: proxy-feature, target-feature and action dimensions.
+        p_desired: (n_p,) desired target configuration p_d (mm).
+        u_max_mm: the plant's per-cycle command bound; the controller uses
+            min(config.u_max_mm, u_max_mm).
+        seed: the trial seed; all of the controller's randomness flows from it.
+    """
+
+    def __init__(self, config: CadetConfig, *, n_g: int, n_p: int, m: int,
+                 p_desired: Array, u_max_mm: float | None = None, seed: int = 0,
+                 planner: Any | None = None) -> None:
+        p_desired = np.asarray(p_desired, dtype=float)
+        if p_desired.shape != (n_p,) or not np.all(np.isfinite(p_desired)):
+            raise ValueError(f"p_desired: expected a finite array of shape ({n_p},)")
+        if m < 2:
+            raise ValueError(f"m={m}: expected an action dimension >= 2")
+        self.config = config
+        self.n_g, self.n_p, self.m = int(n_g), int(n_p), int(m)
+        self.p_desired = p_desired
+        umax = config.u_max_mm if u_max_mm is None else min(config.u_max_mm, float(u_max_mm))
+        if not (umax > 0 and math.isfinite(umax)):
+            raise ValueError(f"u_max_mm={u_max_mm!r}: expected a finite number > 0")
+        self.u_max = umax
+        self.rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0xCADE7]))
+        self._planner = planner
+        self.R = np.eye(self.n_p) * config.target_noise_mm**2
+        self.belief = ModeBelief(None, backend=config.belief_backend,
+                                 transition_epsilon=config.transition_epsilon)
+        self.gp = AdhesionJacobianGP(self.n_g, self.n_p, window=config.jacobian_window)
+        self.gate = CoupledGate(config.gp_gate_belief, config.gp_gate_count)
+        self.buffer: list[tuple[Array, Array, Array, Array]] = []  # (u, Δg, Δp, g_prev)
+        self.likelihood: CompiledLikelihood | None = None
+        self.prober: Prober | None = None
+        self.proxy_jacobian: BroydenJacobian | None = None
+        self.adhesion_jacobian: BroydenJacobian | None = None  # jacobian_coupling variant
+        self.q_n = 0
+        self.n_settle = 0
+        self.settled = False
+        self.n_lost = 0
+        self.cycle = 0
+        self.probes = 0          # probes after the N_0 initial ones
+        self._prev: Observation | None = None
+        self._last_u = np.zeros(self.m)
+        self._initial_dir: Array | None = None
+        self._n_initial = 0
+
+    # ------------------------------------------------------------------ planner
+    @property
+    def planner(self) -> Any:
+        if self._planner is None:
+            from ocp import make_planner
+
+            self._planner = make_planner(self.config.planner, n_p=self.n_p, m=self.m,
+                                         horizon=self.config.horizon)
+        return self._planner
+
+    # --------------------------------------------------------------------- step
+    def step(self, obs: Observation) -> Command:
+        """One control cycle: digest 𝒴_{t−1}, then choose u_t (Algorithm 1)."""
+        g = np.asarray(obs.proxy_features, dtype=float)
+        p = np.asarray(obs.target_features, dtype=float)
+        if g.shape != (self.n_g,) or p.shape != (self.n_p,):
+            raise ValueError(f"observation: expected proxy ({self.n_g},) and target "
+                             f"({self.n_p},) features, got {g.shape} and {p.shape}")
+        self.cycle += 1
+        if not (np.all(np.isfinite(g)) and np.all(np.isfinite(p))):
+            self.n_lost += 1
+            self._prev = None  # the next response is not attributable to one command
+            self._last_u = np.zeros(self.m)
+            return self._emit(np.zeros(self.m), KIND_HOLD, p, status="lost_features"
+                              if self.n_lost >= MAX_LOST_CYCLES else "skipped_nonfinite")
+        self.n_lost = 0
+        if self._prev is not None:
+            self._digest(self._last_u, g - self._prev.proxy_features,
+                         p - self._prev.target_features, self._prev.proxy_features)
+        self._prev = Observation(g.copy(), p.copy(), obs.time_s,
+                                 np.asarray(obs.grasp_offset_mm, dtype=float).copy())
+        if self.settled:
+            cmd = self._emit(np.zeros(self.m), KIND_HOLD, p, status="settled")
+        elif self.q_n == 0:
+            cmd = self._emit(self._initial_probe(obs.grasp_offset_mm), KIND_PROBE, p,
+                             status="initial")
+        elif self.belief.entropy() > self.config.entropy_threshold and \
+                self.config.policy != "none":
+            cmd = self._probe(g, p, obs.grasp_offset_mm)
+        else:
+            cmd = self._task(g, p, obs.grasp_offset_mm)
+        self._last_u = cmd.u.copy()
+        return cmd
+
+    # ------------------------------------------------------------ observation
+    def _digest(self, u: Array, dg: Array, dp: Array, g_prev: Array) -> None:
+        """Bayes update, gate and GP update from one response (Algorithm 1, lines 13–21)."""
+        if self.proxy_jacobian is not None:
+            self.proxy_jacobian.update(u, dg)
+        if self.q_n == 0:
+            self.buffer.append((u.copy(), dg.copy(), dp.copy(), g_prev.copy()))
+            if len(self.buffer) >= self.config.n_initial_probes:
+                self._initialise_from_buffer()
+            return
+        mu_J, var_J = self._coupling(g_prev)
+        self.belief.update(u, dg, dp, mu_J, var_J)
+        self._admit(self.belief.probs[1], g_prev, dg, dp)
+
+    def _admit(self, b1: float, g_prev: Array, dg: Array, dp: Array) -> None:
+        """Confidence-gated coupling update (§IV-B); ablations bypass the gate."""
+        gated = self.gate.update(float(b1))
+        variant = self.config.variant
+        if variant in ("no_mode_conditioning", "direct_gp_update"):
+            gated = True
+        if not gated:
+            return
+        if variant == "jacobian_coupling":
+            assert self.adhesion_jacobian is not None
+            self.adhesion_jacobian.update(dg, dp)
+        else:
+            self.gp.add_pair(g_prev, dg, dp)
+
+    def _initialise_from_buffer(self) -> None:
+        """Fit P_n, build P_stiff, replay the buffer, seed the GP (Algorithm 1, lines 16–18)."""
+        us = np.array([b[0] for b in self.buffer])
+        dgs = np.array([b[1] for b in self.buffer])
+        proxy = fit_proxy_response(us, dgs, self.config.lambda_b)
+        self.likelihood = CompiledLikelihood(proxy, self.R)
+        self.belief.set_likelihood(self.likelihood)
+        self.prober = Prober(self.likelihood, n_candidates=self.config.n_candidates,
+                             magnitude=self.config.probe_magnitude_mm,
+                             policy="eig" if self.config.policy == "none" else self.config.policy,
+                             rng=self.rng)
+        self.proxy_jacobian = BroydenJacobian(proxy.A_n, alpha=self.config.broyden_alpha)
+        if self.config.variant == "jacobian_coupling":
+            self.adhesion_jacobian = BroydenJacobian(np.zeros((self.n_p, self.n_g)),
+                                                     alpha=self.config.broyden_alpha)
+        for u, dg, dp, g_prev in self.buffer:
+            mu_J, var_J = self._coupling(g_prev)
+            self.belief.update(u, dg, dp, mu_J, var_J)
+            self._admit(self.belief.probs[1], g_prev, dg, dp)
+        self.buffer.clear()
+        self.q_n = 1
+
+    def _coupling(self, g: Array) -> tuple[Array, Array]:
+        """μ_t(g) and its element variances; the recursive estimate in the ablation."""
+        mu_J, var_J = self.gp.predict(g)
+        if self.adhesion_jacobian is not None:
+            # jacobian_coupling ablation: the recursive estimate replaces the GP mean;
+            # the GP's variance (prior until data arrive) keeps eq. (L=1) proper.
+            return self.adhesion_jacobian.J.copy(), var_J
+        return mu_J, var_J
+
+    # ---------------------------------------------------------------- actions
+    def _initial_probe(self, offset: Array) -> Array:
+        """A bounded probe of magnitude ε_probe (Algorithm 1, line 4).
+
+        Probes come in opposite pairs (d, −d) with d uniform on the sphere, so
+        the grasper returns to the grasp start after every pair and the N_0
+        actions span every direction (A_n is identifiable).
+        """
+        k = self._n_initial
+        self._n_initial += 1
+        if self._initial_dir is None or k % 2 == 0:
+            d = self.rng.normal(size=self.m)
+            self._initial_dir = d / np.linalg.norm(d)
+            return self.config.probe_magnitude_mm * self._initial_dir
+        return -self.config.probe_magnitude_mm * self._initial_dir
+
+    def _task_jacobian(self, g: Array) -> tuple[Array, float]:
+        """M_t = w_t μ_t(g_t) Ĵ_g,t (eq. qp) and the weight w_t used.
+
+        w_t = b_t(τ=1) (the paper); 1 for ``no_mode_conditioning``;
+        𝟙[argmax b = 1] for ``hard_mode_mpc``.
+        """
+        mu_J, _ = self._coupling(g)
+        assert self.proxy_jacobian is not None
+        variant = self.config.variant
+        if variant == "no_mode_conditioning":
+            w = 1.0
+        elif variant == "hard_mode_mpc":
+            w = 1.0 if self.belief.map_mode() == 1 else 0.0
+        else:
+            w = float(self.belief.probs[1])
+        return w * (mu_J @ self.proxy_jacobian.J), w
+
+    def _probe(self, g: Array, p: Array, offset: Array) -> Command:
+        """Information-guided probe ⟂ the task direction (eq. eig_action)."""
+        assert self.prober is not None
+        M, _ = self._task_jacobian(g)
+        task_dir = M.T @ (self.p_desired - p)
+        if not np.linalg.norm(task_dir) > 1e-9:
+            task_dir = None
+        mu_J, var_J = self._coupling(g)
+        choice = self.prober.select(self.belief.probs, mu_J, var_J, task_dir)
+        u = np.asarray(choice.u, dtype=float)
+        # a probe that would leave the workspace is mirrored (same information
+        # under the linear response model, opposite displacement)
+        if np.any(np.abs(np.asarray(offset) + u) > self.config.workspace_mm):
+            u = -u
+        self.n_settle = 0
+        self.probes += 1
+        return self._emit(u, KIND_PROBE, p, status=self.config.policy, score=choice.score)
+
+    def _task(self, g: Array, p: Array, offset: Array) -> Command:
+        """Belief-weighted MPC (eq. qp) and the settlement test (eq. settlement_condition)."""
+        from ocp import MPCProblem
+
+        M, w = self._task_jacobian(g)
+        problem = MPCProblem(p_t=p, p_d=self.p_desired, M=M,
+                             offset=np.asarray(offset, dtype=float),
+                             q_weight=1.0, r_weight=self.config.control_weight,
+                             u_max=self.u_max, workspace=self.config.workspace_mm)
+        res = self.planner.solve(problem)
+        u = np.asarray(res.u0, dtype=float)
+        e = shape_error(p, self.p_desired)
+        c = self.config
+        if e <= c.settle_error_mm and float(np.linalg.norm(u)) <= c.settle_command_mm:
+            self.n_settle += 1
+        else:
+            self.n_settle = 0
+        if self.n_settle >= c.settle_cycles:
+            self.settled = True
+            return self._emit(np.zeros(self.m), KIND_HOLD, p, status="settled",
+                              backend=res.backend)
+        return self._emit(u, KIND_TASK, p, status=str(res.status), backend=res.backend,
+                          weight=w)
+
+    def _emit(self, u: Array, kind: str, p: Array, *, status: str = "",
+              backend: str | None = None, score: float = math.nan,
+              weight: float = math.nan) -> Command:
+        """Clip to the box |u|∞ ≤ u_max (the last guard) and attach diagnostics."""
+        u = np.asarray(u, dtype=float)
+        if not np.all(np.isfinite(u)):
+            u, kind, status = np.zeros(self.m), KIND_HOLD, "nonfinite_command"
+        u = np.clip(u, -self.u_max, self.u_max)
+        probs = self.belief.probs
+        diag = {
+            "belief": probs.copy(),
+            "entropy": float(self.belief.entropy()),
+            "error": float(shape_error(p, self.p_desired)) if np.all(np.isfinite(p)) else math.nan,
+            "backend": backend,
+            "status": status,
+            "score": float(score),
+            "weight": float(weight),
+            "phase": "initial" if self.q_n == 0 else kind,
+            "map_mode": int(np.argmax(probs)),
+        }
+        return Command(u=u, kind=kind, diagnostics=diag)

@@ -1,0 +1,1 @@
+"""Experiments: the trial runner, suites, executors and reports (§VII)."""

@@ -1,0 +1,62 @@
+"""Shared pieces of experiment reports: the paper's numbers, stats, atomic writes."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+
+def paper_reference() -> dict[str, Any]:
+    """The paper's reported figures (a copy shipped with the package)."""
+    text = resources.files("cadet_ppl").joinpath("data/paper_reference.json").read_text()
+    return json.loads(text)
+
+
+def mean_sd(values: list[float | None]) -> dict[str, float | int | None]:
+    """{"mean", "sd", "n"} over the non-None values (sd is the sample sd)."""
+    v = np.array([x for x in values if x is not None and math.isfinite(x)], float)
+    if v.size == 0:
+        return {"mean": None, "sd": None, "n": 0}
+    return {"mean": float(v.mean()), "sd": float(v.std(ddof=1)) if v.size > 1 else 0.0,
+            "n": int(v.size)}
+
+
+def fmt_ms(d: dict[str, Any] | None, digits: int = 1) -> str:
+    if not d or d.get("mean") is None:
+        return "–"
+    return f"{d['mean']:.{digits}f} ± {d['sd']:.{digits}f}"
+
+
+def fmt_pair(pair: list[float] | None, digits: int = 1) -> str:
+    return "–" if not pair else f"{pair[0]:.{digits}f} ± {pair[1]:.{digits}f}"
+
+
+def pct(x: float | None) -> str:
+    return "–" if x is None else f"{100 * x:.1f} %"
+
+
+def write_text_atomic(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(text)
+    tmp.replace(path)
+
+
+def write_json_atomic(path: Path, data: Any) -> None:
+    write_text_atomic(path, json.dumps(data, indent=2))
+
+
+def write_csv_atomic(path: Path, rows: list[dict[str, Any]], columns: list[str]) -> None:
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=columns, extrasaction="ignore")
+    w.writeheader()
+    for r in rows:
+        w.writerow({k: r.get(k) for k in columns})
+    write_text_atomic(path, buf.getvalue())

@@ -1,0 +1,186 @@
+"""One simulated trial: a controller driving a plant, logged cycle by cycle.
+
+The runner is the only place that sees both the controller's commands and the
+plant's ground truth (``info``); the controller itself never does.
+
+Early stop (identical for every controller and variant, documented in the
+README): a trial ends when the controller holds after settling, or when it is
+*quiescent* — for N_s consecutive cycles the belief entropy is below H_th and
+the command norm at most ε_u — or at ``max_cycles``. Quiescence only cuts
+cycles in which nothing can change; ``early_stop=False`` runs to the limit.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+from cadet_ppl.config import CadetConfig
+from cadet_ppl.trial_log import BACKENDS, KINDS, MODES, TrialRecorder
+
+
+@dataclass(frozen=True)
+class TrialSpec:
+    """What a trial is: scenario, true mode, seed and the controller's config."""
+
+    scenario: str = "pancreas"
+    mode: str = "coupled"
+    seed: int = 0
+    config: CadetConfig = field(default_factory=CadetConfig)
+    max_cycles: int | None = None
+    """Control-cycle limit; ``None`` uses ``config.max_cycles``."""
+    early_stop: bool = True
+    scenario_overrides: dict[str, Any] = field(default_factory=dict)
+    controller: str = "cadet"
+    """"cadet" or a baseline name from :mod:`cadet_ppl.baselines`."""
+    record_scene: bool = False
+    """Log every node position each cycle (for the viewer's replay)."""
+
+    def key(self) -> str:
+        return f"{self.controller}-{self.scenario}-{self.mode}-{self.seed}"
+
+
+def make_plant(spec: TrialSpec) -> Any:
+    """The sim2d env for a spec (import deferred: sim2d is only needed here)."""
+    import sim2d
+
+    return sim2d.make_env(scenario=spec.scenario, mode=spec.mode, seed=spec.seed,
+                          **spec.scenario_overrides)
+
+
+def make_controller(spec: TrialSpec, plant: Any, obs: Any) -> Any:
+    """CADeT, or a baseline, configured for the plant's dimensions."""
+    n_g = int(np.asarray(obs.proxy_features).shape[0])
+    n_p = int(np.asarray(obs.target_features).shape[0])
+    kwargs = dict(n_g=n_g, n_p=n_p, m=int(plant.action_dim), p_desired=plant.desired_target,
+                  u_max_mm=float(plant.u_max_mm), seed=spec.seed)
+    if spec.controller == "cadet":
+        from cadet_ppl.controller import CadetController
+
+        return CadetController(spec.config, **kwargs)
+    from cadet_ppl.baselines import make_baseline
+
+    return make_baseline(spec.controller, spec.config, plant=plant, **kwargs)
+
+
+def _backend_code(name: str | None) -> int:
+    return BACKENDS.index(name) if name in BACKENDS else -1
+
+
+def run_trial(spec: TrialSpec, *, plant: Any | None = None,
+              on_cycle: Callable[[dict[str, Any], Any], None] | None = None,
+              ) -> tuple[dict[str, Any], TrialRecorder]:
+    """Run one trial; returns (summary, recorder with the per-cycle log).
+
+    ``on_cycle(row, plant)`` is called after every cycle (live printing, the viewer).
+    """
+    t_wall = time.perf_counter()
+    plant = plant if plant is not None else make_plant(spec)
+    obs, info = plant.reset_plant(spec.seed)
+    ctrl = make_controller(spec, plant, obs)
+    cfg = spec.config
+    limit = spec.max_cycles or cfg.max_cycles
+    rec = TrialRecorder()
+    quiet = 0
+    initial_error = None
+    for cycle in range(limit):
+        cmd = ctrl.step(obs)
+        d = cmd.diagnostics
+        if initial_error is None:
+            initial_error = d["error"]
+        row = {
+            "t": float(obs.time_s), "g": obs.proxy_features.copy(),
+            "p": obs.target_features.copy(), "u": cmd.u.copy(),
+            "kind": KINDS.index(cmd.kind), "belief": np.asarray(d["belief"], float),
+            "entropy": d["entropy"], "error": d["error"],
+            "backend": _backend_code(d.get("backend")), "status": str(d.get("status", "")),
+            "score": d.get("score", math.nan),
+            "true_mode": MODES.index(info["mode"]) if info.get("mode") in MODES else -1,
+            "engaged": bool(info.get("engaged", False)), "dtr": float(info.get("dtr", 0.0)),
+        }
+        if spec.record_scene and hasattr(plant, "scene_snapshot"):
+            row["scene_nodes"] = _scene_nodes(plant.scene_snapshot())
+        rec.append(**row)
+        if on_cycle is not None:
+            on_cycle(row, plant)
+        if cmd.kind == "hold" and d.get("status") == "settled":
+            break
+        obs, info = plant.apply(cmd.u)
+        if spec.early_stop:
+            calm = (d["entropy"] < cfg.entropy_threshold
+                    and float(np.linalg.norm(cmd.u)) <= cfg.settle_command_mm)
+            quiet = quiet + 1 if calm else 0
+            if quiet >= cfg.settle_cycles:
+                break
+    summary = summarise(spec, rec, ctrl, initial_error, time.perf_counter() - t_wall, plant)
+    return summary, rec
+
+
+def _scene_nodes(snap: dict[str, Any]) -> np.ndarray:
+    parts = [np.asarray(snap[k], float).reshape(-1, 2)
+             for k in ("proxy_nodes", "target_nodes") if k in snap]
+    return np.concatenate(parts) if parts else np.zeros((0, 2))
+
+
+def identify(spec_mode: str, belief: np.ndarray, engaged: np.ndarray,
+             consecutive: int = 3) -> tuple[str, bool]:
+    """The trial-level identification rule (identical for every variant).
+
+    Decoupled and Coupled trials: the MAP mode at the trial's end. Blocked
+    trials: "blocked" when the MAP mode is Blocked for at least ``consecutive``
+    consecutive cycles while the target engages the obstacle (the paper counts
+    a Blocked trial correct when evidence for Blocked appears during
+    engagement); otherwise the MAP mode at the end. Returns (identified, evidence).
+    """
+    final = MODES[int(np.argmax(belief[-1]))] if len(belief) else "undecided"
+    if spec_mode != "blocked":
+        return final, False
+    run = 0
+    for b, e in zip(belief, engaged):
+        run = run + 1 if (e and int(np.argmax(b)) == 2) else 0
+        if run >= consecutive:
+            return "blocked", True
+    return final, False
+
+
+def summarise(spec: TrialSpec, rec: TrialRecorder, ctrl: Any, initial_error: float | None,
+              wall_s: float, plant: Any) -> dict[str, Any]:
+    """The ``summary.json`` of a trial."""
+    cols = rec.columns()
+    belief = cols["belief"]
+    entropy = cols["entropy"]
+    identified, _ = identify(spec.mode, belief, cols["engaged"])
+    period = float(getattr(plant, "control_period_s", 0.1))
+    below = np.nonzero(entropy < spec.config.entropy_threshold)[0]
+    n_init = spec.config.n_initial_probes
+    below = below[below >= n_init] if spec.controller == "cadet" else below
+    conv = float(below[0] * period) if below.size else None
+    err = cols["error"]
+    dtr = cols["dtr"]
+    task = cols["kind"] == KINDS.index("task")
+    return {
+        "scenario": spec.scenario, "seed": spec.seed, "controller": spec.controller,
+        "policy": spec.config.policy, "variant": spec.config.variant,
+        "lambda_b": spec.config.lambda_b,
+        "true_mode": spec.mode, "identified_mode": identified,
+        "final_map_mode": MODES[int(np.argmax(belief[-1]))],
+        "final_entropy": float(entropy[-1]),
+        "probes": int(getattr(ctrl, "probes", 0)),
+        "initial_error_mm": float(initial_error) if initial_error is not None else None,
+        "final_error_mm": float(err[-1]),
+        "settled": bool(getattr(ctrl, "settled", False)),
+        "success": bool(getattr(ctrl, "settled", False)
+                        and float(err[-1]) <= spec.config.settle_error_mm),
+        "task_time_s": float(len(err) * period) if getattr(ctrl, "settled", False) else None,
+        "cycles": int(len(err)), "sim_time_s": float(len(err) * period),
+        "belief_conv_time_s": conv,
+        "average_dtr": float(np.mean(dtr[task])) if task.any() else 0.0,
+        "engaged_cycles": int(np.sum(cols["engaged"])),
+        "wall_time_s": float(wall_s),
+        "config": {k: v for k, v in asdict(spec.config).items() if k != "extra"},
+    }

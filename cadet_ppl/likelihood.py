@@ -1,0 +1,183 @@
+"""Closed-form mode-conditioned likelihoods and predictive moments (§IV-C, §V-B).
+
+This is the ``compiled`` path: plain numpy with factorisations precomputed once
+per trial (Σ_n's Cholesky factor and log-determinant). The Pyro model in
+:mod:`cadet_ppl.scm` is the source of truth; tests check this module against
+Pyro's enumeration to 1e-9.
+
+Notation (docstrings map symbols): ``u`` (m,) action, ``dg`` = Δg (n_g,),
+``dp`` = Δp (n_p,), ``mu_J`` = μ_t(g_t) (n_p, n_g) GP posterior mean of the
+adhesion Jacobian, ``var_J`` (n_p, n_g) its element-wise posterior variances,
+``R`` = R_noise (n_p, n_p).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+
+from cadet_ppl.proxy_response import ProxyResponse
+
+Array = NDArray[np.float64]
+LOG_2PI = math.log(2.0 * math.pi)
+N_MODES = 3
+MODE_NAMES = ("decoupled", "coupled", "blocked")
+
+
+def gp_predictive_cov(var_J: Array, dg: Array) -> Array:
+    """Σ^GP_p(Δg) = Cov[J_adh Δg | D_t] under independent element-wise GPs (eq. L=1).
+
+    With independent J_ij ~ N(μ_ij, σ²_ij), Cov[(JΔg)_i, (JΔg)_k] =
+    δ_ik Σ_j σ²_ij Δg_j², so the covariance is diagonal. Returns the diagonal,
+    shape (..., n_p), for ``dg`` of shape (..., n_g).
+    """
+    return (np.asarray(dg) ** 2) @ np.asarray(var_J).T
+
+
+class CompiledLikelihood:
+    """Mode-conditioned log-likelihoods of eqs. (L=0), (L=1), (L=2).
+
+    Implements, for τ ∈ {0, 1, 2} and λ = (1, 1, λ_b):
+
+    .. math::
+
+        \\log\\mathcal L(\\mathcal Y\\mid\\tau,u) =
+        \\log\\mathcal N(\\Delta g; \\lambda_\\tau A_n u, \\Sigma_n)
+        + \\log\\mathcal N(\\Delta p; \\mathbb 1[\\tau=1]\\mu_J\\Delta g, \\Sigma_{p,\\tau}),
+
+    with Σ_p,1 = Σ^GP_p(Δg) + R_noise and Σ_p,0 = Σ_p,2 = R_noise.
+    Factorisations of Σ_n and R are computed once here.
+    """
+
+    def __init__(self, proxy: ProxyResponse, R: Array) -> None:
+        R = np.asarray(R, dtype=float)
+        n_p = R.shape[0] if R.ndim == 2 else -1
+        if R.ndim != 2 or R.shape != (n_p, n_p) or not np.all(np.isfinite(R)):
+            raise ValueError(f"R: expected a finite square (n_p, n_p) covariance, got {R.shape}")
+        try:
+            self._L_R = np.linalg.cholesky(0.5 * (R + R.T))
+        except np.linalg.LinAlgError:
+            raise ValueError("R: expected a positive-definite covariance") from None
+        self.proxy = proxy
+        self.R = 0.5 * (R + R.T)
+        self.R_is_diagonal = bool(np.count_nonzero(self.R - np.diag(np.diag(self.R))) == 0)
+        self._L_n = np.linalg.cholesky(proxy.Sigma_n)
+        self._logdet_n = 2.0 * float(np.sum(np.log(np.diag(self._L_n))))
+        self._logdet_R = 2.0 * float(np.sum(np.log(np.diag(self._L_R))))
+        self.scales = proxy.mode_scales()
+        # Speed (the controller calls log_likelihoods every cycle): precompute the
+        # inverse Cholesky factors once, so each call is a few mat-vecs instead of
+        # triangular solves. W_n = L_n⁻¹, so ‖Δg − λ A_n u‖²_{Σ_n⁻¹} = ‖W_n Δg − λ (W_n A_n) u‖².
+        eye_g = np.eye(self._L_n.shape[0])
+        self._W_n = np.linalg.solve(self._L_n, eye_g)
+        self._WA = self._W_n @ proxy.A_n
+        self._W_R = np.linalg.solve(self._L_R, np.eye(self._L_R.shape[0]))
+        self._r_diag = np.diag(self.R).copy()
+        self._inv_r_diag = 1.0 / self._r_diag
+        self._const_g = self._logdet_n + self._L_n.shape[0] * LOG_2PI
+        self._const_R = self._logdet_R + self.n_p * LOG_2PI
+        self._lam_b = float(self.scales[2])
+
+    @property
+    def n_p(self) -> int:
+        return int(self.R.shape[0])
+
+    def log_likelihoods(self, u: Array, dg: Array, dp: Array, mu_J: Array, var_J: Array) -> Array:
+        """Per-mode log-likelihoods, shape (3,), for one observation (eq. bayes input).
+
+        Args: ``u`` (m,), ``dg`` (n_g,), ``dp`` (n_p,), ``mu_J`` and ``var_J``
+        (n_p, n_g). No input validation here (the hot path); callers validate.
+        """
+        u = np.asarray(u, dtype=float)
+        dg = np.asarray(dg, dtype=float)
+        dp = np.asarray(dp, dtype=float)
+        # proxy factor: N(Δg; λ_τ A_n u, Σ_n), whitened by W_n = L_n⁻¹
+        zg = self._W_n @ dg
+        zm = self._WA @ u
+        z0 = zg - zm
+        z2 = zg - self._lam_b * zm
+        lg0 = -0.5 * (float(z0 @ z0) + self._const_g)
+        lg2 = -0.5 * (float(z2 @ z2) + self._const_g)
+        # target factor for τ = 1: N(Δp; μ_J Δg, Σ^GP(Δg) + R)
+        resid = dp - np.asarray(mu_J) @ dg
+        gp_diag = (dg * dg) @ np.asarray(var_J).T
+        if self.R_is_diagonal:
+            # target factor for τ = 0, 2: N(Δp; 0, R) with diagonal R
+            lp_null = -0.5 * (float((dp * dp) @ self._inv_r_diag) + self._const_R)
+            v = self._r_diag + gp_diag
+            lp1 = -0.5 * (float(np.sum(resid * resid / v)) + float(np.sum(np.log(v)))
+                          + self.n_p * LOG_2PI)
+        else:
+            zp = self._W_R @ dp
+            lp_null = -0.5 * (float(zp @ zp) + self._const_R)
+            L1 = np.linalg.cholesky(self.R + np.diag(gp_diag))
+            z1 = np.linalg.solve(L1, resid)
+            lp1 = -0.5 * (float(z1 @ z1) + 2.0 * float(np.sum(np.log(np.diag(L1))))
+                          + self.n_p * LOG_2PI)
+        return np.array([lg0 + lp_null, lg0 + lp1, lg2 + lp_null])
+
+    def log_likelihoods_batch(self, u: Array, dg: Array, dp: Array, mu_J: Array,
+                              var_J: Array) -> Array:
+        """Per-mode log-likelihoods for N observations at once, shape (N, 3).
+
+        ``u`` (N, m), ``dg`` (N, n_g), ``dp`` (N, n_p); ``mu_J``/``var_J`` either
+        (n_p, n_g) shared by all steps or (N, n_p, n_g). Same values as N calls of
+        :meth:`log_likelihoods` (the replay of Algorithm 1).
+        """
+        u = np.atleast_2d(np.asarray(u, dtype=float))
+        dg = np.atleast_2d(np.asarray(dg, dtype=float))
+        dp = np.atleast_2d(np.asarray(dp, dtype=float))
+        mu_J = np.asarray(mu_J, dtype=float)
+        var_J = np.asarray(var_J, dtype=float)
+        zg = dg @ self._W_n.T
+        zm = u @ self._WA.T
+        z0 = zg - zm
+        z2 = zg - self._lam_b * zm
+        lg0 = -0.5 * (np.sum(z0 * z0, axis=1) + self._const_g)
+        lg2 = -0.5 * (np.sum(z2 * z2, axis=1) + self._const_g)
+        zp = dp @ self._W_R.T
+        lp_null = -0.5 * (np.sum(zp * zp, axis=1) + self._const_R)
+        if mu_J.ndim == 2:
+            resid = dp - dg @ mu_J.T
+            gp_diag = (dg * dg) @ var_J.T
+        else:
+            resid = dp - np.einsum("kij,kj->ki", mu_J, dg)
+            gp_diag = np.einsum("kij,kj->ki", var_J, dg * dg)
+        cov1 = self.R + gp_diag[:, :, None] * np.eye(self.n_p)
+        L1 = np.linalg.cholesky(cov1)
+        z1 = np.linalg.solve(L1, resid[:, :, None])[:, :, 0]
+        lp1 = -0.5 * (np.sum(z1 * z1, axis=1)
+                      + 2.0 * np.sum(np.log(np.diagonal(L1, axis1=1, axis2=2)), axis=1)
+                      + self.n_p * LOG_2PI)
+        return np.stack([lg0 + lp_null, lg0 + lp1, lg2 + lp_null], axis=1)
+
+    def predictive_moments(self, u: Array, mu_J: Array, var_J: Array) -> tuple[Array, Array]:
+        """Mean and covariance of 𝒴 = [Δg; Δp] under do(u) for each mode (§V-B, §V-C).
+
+        Returns ``means`` (3, n_g + n_p) and ``covs`` (3, n, n). Modes 0 and 2 are
+        exactly Gaussian. Mode 1 is Gaussian in Δg and conditionally Gaussian in
+        Δp with a Δg-dependent covariance; its moments are exact:
+        Cov[Δp] = μ_J Σ_n μ_Jᵀ + E[Σ^GP(Δg)] + R with
+        E[Δg_j²] = (A_n u)_j² + (Σ_n)_jj, and Cov[Δg, Δp] = Σ_n μ_Jᵀ.
+        """
+        mean_g = self.proxy.nominal_mean(u)
+        mu_J = np.asarray(mu_J, dtype=float)
+        S = self.proxy.Sigma_n
+        n_g, n_p = mean_g.shape[0], self.n_p
+        n = n_g + n_p
+        means = np.zeros((N_MODES, n))
+        covs = np.zeros((N_MODES, n, n))
+        for k in (0, 2):
+            means[k, :n_g] = self.scales[k] * mean_g
+            covs[k, :n_g, :n_g] = S
+            covs[k, n_g:, n_g:] = self.R
+        means[1, :n_g] = mean_g
+        means[1, n_g:] = mu_J @ mean_g
+        e_dg2 = mean_g**2 + np.diag(S)
+        covs[1, :n_g, :n_g] = S
+        covs[1, :n_g, n_g:] = S @ mu_J.T
+        covs[1, n_g:, :n_g] = mu_J @ S
+        covs[1, n_g:, n_g:] = mu_J @ S @ mu_J.T + np.diag(e_dg2 @ np.asarray(var_J).T) + self.R
+        return means, covs

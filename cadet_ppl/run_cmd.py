@@ -1,0 +1,120 @@
+"""``cadet run`` — one simulated CADeT trial (the main job, ``make demo``)."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any
+
+from cadet_ppl.config import POLICIES, CadetConfig, load_config
+
+MODE_CHOICES = ("decoupled", "coupled", "blocked")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="cadet run", description=__doc__)
+    ap.add_argument("--scenario", default="pancreas",
+                    help="pancreas | mesentery | PATH.toml (default: pancreas)")
+    ap.add_argument("--mode", default="coupled", choices=MODE_CHOICES,
+                    help="true transmission mode of the simulated scene (default: coupled)")
+    ap.add_argument("--seed", type=int, default=0, help="trial seed (default 0)")
+    ap.add_argument("--policy", default=None, choices=POLICIES,
+                    help="probe selection (default: eig, the paper's)")
+    ap.add_argument("--config", default=None, help="controller TOML ([controller] table)")
+    ap.add_argument("--lambda-b", type=float, default=None, help="λ_b (default 0.4)")
+    ap.add_argument("--planner", default=None, choices=("ipopt", "osqp", "codegen"))
+    ap.add_argument("--max-cycles", type=int, default=None)
+    ap.add_argument("--out", default=None, help="write summary.json + cycles.npz here")
+    ap.add_argument("--view", action="store_true", help="serve the trial live in a browser")
+    ap.add_argument("--host", default="127.0.0.1", help="viewer bind address")
+    ap.add_argument("--port", type=int, default=8080, help="viewer port (free one if taken)")
+    ap.add_argument("--quiet", action="store_true", help="no per-cycle line")
+    return ap
+
+
+def make_config(args: argparse.Namespace) -> CadetConfig:
+    cfg = load_config(args.config) if args.config else CadetConfig()
+    changes: dict[str, Any] = {}
+    if args.policy:
+        changes["policy"] = args.policy
+    if args.lambda_b is not None:
+        changes["lambda_b"] = args.lambda_b
+    if args.planner:
+        changes["planner"] = args.planner
+    return cfg.replace(**changes) if changes else cfg
+
+
+def _line(row: dict[str, Any]) -> str:
+    b = row["belief"]
+    kind = ("probe", "task", "hold")[int(row["kind"])]
+    return (f"t={row['t']:6.1f}s {kind:<5} b=[D {b[0]:.2f} C {b[1]:.2f} B {b[2]:.2f}] "
+            f"H={row['entropy']:.3f} e={row['error']:6.2f}mm |u|="
+            f"{float((row['u'] ** 2).sum()) ** 0.5:4.2f}")
+
+
+def main(argv: list[str]) -> int:
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    import torch
+
+    torch.set_num_threads(1)
+    args = build_parser().parse_args(argv)
+    from cadet_ppl.experiments.trial import TrialSpec, make_plant, run_trial
+
+    cfg = make_config(args)
+    spec = TrialSpec(scenario=args.scenario, mode=args.mode, seed=args.seed, config=cfg,
+                     max_cycles=args.max_cycles, early_stop=True,
+                     record_scene=bool(args.out or args.view))
+    plant = make_plant(spec)  # validates the scenario before anything is written
+    viewer = None
+    if args.view:
+        from viz import LiveViewer
+
+        viewer = LiveViewer(host=args.host, port=args.port)
+
+    def on_cycle(row: dict[str, Any], plant: Any) -> None:
+        if not args.quiet:
+            print(_line(row), flush=True)
+        if viewer is not None:
+            frame = dict(row)
+            frame["scene"] = plant.scene_snapshot()
+            viewer.publish(frame)
+
+    try:
+        summary, rec = run_trial(spec, plant=plant, on_cycle=on_cycle)
+    finally:
+        if viewer is not None:
+            viewer.close()
+    print_summary(summary)
+    if args.out:
+        write_trial_dir(Path(args.out), summary, rec, plant)
+        print(f"wrote {args.out}/summary.json and {args.out}/cycles.npz")
+    return 0
+
+
+def write_trial_dir(out: Path, summary: dict[str, Any], rec: Any, plant: Any) -> None:
+    """Write a trial directory atomically: build in a temp dir, then move into place."""
+    import numpy as np
+
+    out.parent.mkdir(parents=True, exist_ok=True)
+    scene = plant.scene_snapshot() if hasattr(plant, "scene_snapshot") else None
+    extra = {"p_desired": np.asarray(plant.desired_target, float)}
+    with tempfile.TemporaryDirectory(dir=out.parent, prefix=f".{out.name}.") as tmp:
+        rec.write(tmp, summary, scene=scene, extra_arrays=extra)
+        out.mkdir(exist_ok=True)
+        for f in Path(tmp).iterdir():
+            f.replace(out / f.name)
+
+
+def print_summary(s: dict[str, Any]) -> None:
+    ok = "correct" if s["identified_mode"] == s["true_mode"] else "WRONG"
+    print("-" * 72)
+    print(f"scenario {s['scenario']}  seed {s['seed']}  policy {s['policy']}")
+    print(f"true mode {s['true_mode']}  identified {s['identified_mode']} ({ok})  "
+          f"probes {s['probes']} (+{s['config']['n_initial_probes']} initial)")
+    print(f"error {s['initial_error_mm']:.2f} mm -> {s['final_error_mm']:.2f} mm  "
+          f"settled {s['settled']}  cycles {s['cycles']}  sim {s['sim_time_s']:.1f} s  "
+          f"wall {s['wall_time_s']:.1f} s")
+    sys.stdout.flush()
