@@ -21,7 +21,7 @@ Departures from the paper, each an option whose default is the paper:
 ``transition_epsilon`` (sticky-HMM predict step), the MPC constraints
 (``u_max_mm``, ``workspace_mm``; the paper's QP is unconstrained), and the
 ``variant`` ablations of §VII-E/§VII-F. Guards that the paper does not
-discuss and that never change a valid command: non-finite observations are
+discuss and that never change a valid command: non-finite or non-physical (> 1 km) observations are
 skipped (the cycle holds), and every emitted command is clipped to the box
 |u|∞ ≤ u_max — a command outside its limits is never emitted.
 """
@@ -47,6 +47,9 @@ from cadet_ppl.proxy_response import fit_proxy_response
 
 Array = NDArray[np.float64]
 KIND_PROBE, KIND_TASK, KIND_HOLD = "probe", "task", "hold"
+MAX_FEATURE_MM = 1e6
+"""Feature coordinates beyond ±1 km are not physical: such an observation (like
+NaN or inf) is skipped and the cycle holds."""
 MAX_LOST_CYCLES = 3
 """After this many consecutive cycles with non-finite features the controller
 reports ``lost_features`` in its diagnostics (it holds on every such cycle)."""
@@ -107,6 +110,7 @@ class CadetController:
         self.proxy_jacobian: BroydenJacobian | None = None
         self.adhesion_jacobian: BroydenJacobian | None = None  # jacobian_coupling variant
         self.q_n = 0
+        self.fit_failures: list[str] = []
         self.n_settle = 0
         self.settled = False
         self.n_lost = 0
@@ -136,7 +140,7 @@ class CadetController:
             raise ValueError(f"observation: expected proxy ({self.n_g},) and target "
                              f"({self.n_p},) features, got {g.shape} and {p.shape}")
         self.cycle += 1
-        if not (np.all(np.isfinite(g)) and np.all(np.isfinite(p))):
+        if not (np.all(np.abs(g) < MAX_FEATURE_MM) and np.all(np.abs(p) < MAX_FEATURE_MM)):
             self.n_lost += 1
             self._prev = None  # the next response is not attributable to one command
             self._last_u = np.zeros(self.m)
@@ -193,7 +197,14 @@ class CadetController:
         """Fit P_n, build P_stiff, replay the buffer, seed the GP (Algorithm 1, lines 16–18)."""
         us = np.array([b[0] for b in self.buffer])
         dgs = np.array([b[1] for b in self.buffer])
-        proxy = fit_proxy_response(us, dgs, self.config.lambda_b)
+        try:
+            proxy = fit_proxy_response(us, dgs, self.config.lambda_b)
+        except ValueError as exc:
+            # Not in the paper: an unusable buffer (e.g. a feature jump) is
+            # discarded and the initial probing phase starts again.
+            self.buffer.clear()
+            self.fit_failures.append(str(exc))
+            return
         self.likelihood = CompiledLikelihood(proxy, self.R)
         self.belief.set_likelihood(self.likelihood)
         self.prober = Prober(self.likelihood, n_candidates=self.config.n_candidates,

@@ -1,0 +1,144 @@
+"""Calibration of λ_b, R_noise and ε: model equivalence, recovery of known values, CLI."""
+
+from __future__ import annotations
+
+import numpy as np
+import pyro
+import pytest
+import torch
+from pyro import poutine
+from pyro.infer import Trace_ELBO, TraceEnum_ELBO
+
+from cadet_ppl import calibration as cal
+from cadet_ppl.config import load_config
+from cadet_ppl.hmm import responses_from_log
+from cadet_ppl.synthetic import SyntheticTrialSpec, write_trial
+
+TRUE_LAMBDA_B, TRUE_NOISE = 0.3, 0.5
+
+
+@pytest.fixture(scope="module")
+def blocked_log(tmp_path_factory):
+    """Coupled, then Blocked for 30 cycles: λ_b and σ_R are identified."""
+    spec = SyntheticTrialSpec(n_cycles=56, schedule=((0, 1), (25, 2)), lambda_b=TRUE_LAMBDA_B,
+                              target_noise_mm=TRUE_NOISE, seed=11)
+    return write_trial(tmp_path_factory.mktemp("blocked"), spec)
+
+
+@pytest.fixture(scope="module")
+def tiny_log(tmp_path_factory):
+    spec = SyntheticTrialSpec(n_cycles=14, schedule=((0, 1), (11, 2)), seed=4)
+    return write_trial(tmp_path_factory.mktemp("tiny"), spec)
+
+
+def _empty_guide() -> None:
+    pass
+
+
+def test_forward_factor_equals_pyro_markov_enumeration(tiny_log):
+    """-ELBO at fixed globals: TraceEnum over every τ_t == the torch forward recursion."""
+    trials = [responses_from_log(tiny_log)] * 2
+    values = {"lambda_b": torch.tensor(0.35, dtype=torch.float64),
+              "target_noise_mm": torch.tensor(0.4, dtype=torch.float64),
+              "switch_prob": torch.tensor(0.07, dtype=torch.float64)}
+
+    def model(enumeration):
+        return poutine.condition(cal.calibration_model, data=values)(
+            trials, enumeration=enumeration)
+
+    enum = TraceEnum_ELBO(max_plate_nesting=0).loss(lambda: model("pyro"), _empty_guide)
+    fwd = Trace_ELBO().loss(lambda: model("forward"), _empty_guide)
+    assert enum == pytest.approx(fwd, abs=1e-8)
+
+
+def test_svi_recovers_known_lambda_b_and_noise(blocked_log):
+    # the synthetic J is constant: a small var_J floor (see responses_from_log)
+    trials = [responses_from_log(blocked_log, coupling_var_floor=1e-4)]
+    res = cal.calibrate_svi(trials, steps=250, num_draws=1000)
+    assert res["lambda_b"].contains(TRUE_LAMBDA_B)
+    assert res["target_noise_mm"].contains(TRUE_NOISE)
+    assert not res["lambda_b"].contains(cal.PAPER_LAMBDA_B)
+    assert res["lambda_b"].hi - res["lambda_b"].lo < 0.15
+    assert res.expected_blocked_cycles == pytest.approx(30, abs=2)
+    assert res.losses[-1] < res.losses[0]
+    again = cal.calibrate_svi(trials, steps=250, num_draws=1000)
+    assert again["lambda_b"].mean == res["lambda_b"].mean      # seeded: bit for bit
+
+
+def test_map_guide_and_tiny_nuts_agree_roughly(blocked_log):
+    trials = [responses_from_log(blocked_log)]
+    mp = cal.calibrate_svi(trials, steps=150, guide="delta", lr=0.05)
+    assert mp["lambda_b"].lo == mp["lambda_b"].hi
+    init = {k: mp[k].mean for k in cal.PARAMS}
+    nuts = cal.calibrate_nuts(trials, num_samples=15, warmup_steps=15, init=init)
+    assert abs(nuts["lambda_b"].mean - TRUE_LAMBDA_B) < 0.08
+    assert abs(mp["lambda_b"].mean - TRUE_LAMBDA_B) < 0.05
+    assert nuts.samples["lambda_b"].shape == (15,)
+
+
+@pytest.mark.slow
+def test_nuts_interval_contains_truth_and_matches_svi(blocked_log):
+    trials = [responses_from_log(blocked_log)]
+    svi = cal.calibrate_svi(trials, steps=300)
+    nuts = cal.calibrate_nuts(trials, num_samples=200, warmup_steps=200,
+                              init={k: svi[k].mean for k in cal.PARAMS})
+    assert nuts["lambda_b"].contains(TRUE_LAMBDA_B)
+    assert abs(nuts["lambda_b"].mean - svi["lambda_b"].mean) < 0.02
+
+
+def test_no_blocked_evidence_leaves_lambda_b_at_its_prior(tmp_path):
+    d = write_trial(tmp_path / "c", SyntheticTrialSpec(n_cycles=30, schedule=((0, 1),), seed=5))
+    res = cal.calibrate_svi([responses_from_log(d)], steps=150)
+    assert res.expected_blocked_cycles < 3
+    assert abs(res["lambda_b"].mean - 0.5) < 0.1          # Beta(2, 2) prior mean
+    assert "prior-dominated" in cal.format_report([res])
+
+
+def test_cli_writes_loadable_config_fragment(tmp_path, blocked_log, tiny_log, capsys):
+    out = tmp_path / "cal" / "controller.toml"
+    assert cal.main([str(blocked_log), str(tiny_log), "--steps", "120", "--out", str(out)]) == 0
+    cfg = load_config(out)
+    assert 0.2 < cfg.lambda_b < 0.4
+    assert 0.3 < cfg.target_noise_mm < 0.7
+    assert 0.0 < cfg.transition_epsilon < 0.5
+    assert "paper's fixed λ_b = 0.4" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("case", ["missing", "empty", "short"])
+def test_bad_input_raises_and_writes_nothing(tmp_path, blocked_log, case):
+    out = tmp_path / "o.toml"
+    bad = tmp_path / "bad"
+    if case == "empty":
+        bad.mkdir()
+    elif case == "short":
+        write_trial(bad, SyntheticTrialSpec(n_cycles=12, schedule=((0, 1),)))
+        import numpy as np  # noqa: F401  (trim the log below N_0 + 2 cycles)
+        from cadet_ppl.trial_log import TrialRecorder, load_trial
+
+        log = load_trial(bad)
+        rec = TrialRecorder()
+        for i in range(11):
+            rec.append(**{k: v[i] for k, v in log.columns.items()})
+        rec.write(bad, log.summary)
+    match = {"missing": "no such trial directory", "empty": "not a trial directory",
+             "short": "too few cycles"}[case]
+    with pytest.raises(ValueError, match=match):
+        cal.main([str(blocked_log), str(bad), "--steps", "2", "--out", str(out)])
+    assert not out.exists() and not list(tmp_path.glob(".o.toml*"))
+
+
+def test_cli_dispatch_exit_code_2(tmp_path, capsys):
+    from cadet_ppl import cli
+
+    assert cli.main(["calibrate", str(tmp_path / "missing")]) == 2
+    assert "no such trial directory" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="at least one"):
+        cal.calibrate_svi([])
+
+
+def test_param_store_left_clean(tiny_log):
+    pyro.clear_param_store()
+    cal.calibrate_svi([responses_from_log(tiny_log)], steps=2, num_draws=10)
+    assert len(pyro.get_param_store()) == 0
+    assert np.isfinite(cal.calibrate_svi([responses_from_log(tiny_log)], steps=2,
+                                         num_draws=10)["lambda_b"].mean)

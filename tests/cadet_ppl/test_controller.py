@@ -1,0 +1,72 @@
+"""Algorithm 1 on a linear plant that follows the SCM's premises (fast, no simulator)."""
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from cadet_ppl.config import CadetConfig
+from cadet_ppl.controller import CadetController
+from cadet_ppl.experiments.trial import TrialSpec, run_trial
+from cadet_ppl.linear_plant import LinearPlant
+from cadet_ppl.plant import Observation
+
+CFG = CadetConfig(target_noise_mm=0.1, planner="osqp")
+
+
+def _run(mode, seed, **cfg):
+    spec = TrialSpec(mode=mode, seed=seed, config=CFG.replace(**cfg), max_cycles=150)
+    return run_trial(spec, plant=LinearPlant(mode, seed))
+
+
+@pytest.mark.parametrize("mode", ["decoupled", "coupled", "blocked"])
+def test_identifies_each_mode(mode):
+    summary, rec = _run(mode, 10000)
+    assert summary["identified_mode"] == mode
+    kinds = rec.columns()["kind"]
+    assert list(kinds[:10]) == [0] * 10  # N_0 initial probes first
+    if mode == "coupled":
+        assert summary["final_error_mm"] < 0.5 * summary["initial_error_mm"]
+
+
+def test_initial_probes_have_probe_magnitude_and_return_to_start():
+    _, rec = _run("decoupled", 10001)
+    u = rec.columns()["u"][:10]
+    np.testing.assert_allclose(np.linalg.norm(u, axis=1), 5.0)
+    np.testing.assert_allclose(u.sum(axis=0), 0.0, atol=1e-12)
+
+
+def test_same_seed_same_trial_bit_for_bit():
+    a = _run("coupled", 10002)[1].columns()
+    b = _run("coupled", 10002)[1].columns()
+    for k in ("u", "belief", "g", "p"):
+        np.testing.assert_array_equal(a[k], b[k])
+
+
+def test_no_probing_variant_only_initial_probes():
+    summary, rec = _run("blocked", 10003, policy="none")
+    assert summary["probes"] == 0
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.lists(st.floats(allow_nan=True, allow_infinity=True, width=64), min_size=20,
+                max_size=20), st.integers(0, 3))
+def test_never_exceeds_limits_whatever_it_is_fed(values, scale):
+    ctrl = CadetController(CFG, n_g=12, n_p=8, m=2, p_desired=np.zeros(8), u_max_mm=2.0)
+    rng = np.random.default_rng(len(values))
+    for k in range(25):
+        g = rng.normal(size=12) * 10**scale
+        p = rng.normal(size=8) * 10**scale
+        if k % 3 == 0:
+            g[: len(values) % 12] = values[: len(values) % 12]
+        cmd = ctrl.step(Observation(g, p, 0.1 * k, np.zeros(2)))
+        assert cmd.u.shape == (2,) and np.all(np.isfinite(cmd.u))
+        assert np.all(np.abs(cmd.u) <= 2.0 + 1e-12)
+
+
+def test_bad_observation_shape():
+    ctrl = CadetController(CFG, n_g=12, n_p=8, m=2, p_desired=np.zeros(8))
+    with pytest.raises(ValueError, match="observation"):
+        ctrl.step(Observation(np.zeros(10), np.zeros(8), 0.0, np.zeros(2)))
+    with pytest.raises(ValueError, match="p_desired"):
+        CadetController(CFG, n_g=12, n_p=8, m=2, p_desired=np.zeros(7))

@@ -1,0 +1,195 @@
+"""The SCM as a Pyro model: exact enumeration, do(δu), batching, sampling, bad input."""
+
+from __future__ import annotations
+
+import numpy as np
+import pyro
+import pytest
+import torch
+from pyro import poutine
+from pyro.infer import TraceEnum_ELBO
+from scipy.stats import multivariate_normal as mvn
+
+from cadet_ppl import scm
+from cadet_ppl.proxy_response import ProxyResponse
+
+
+def make_case(seed: int, n_g: int = 6, n_p: int = 4, m: int = 2, lambda_b: float = 0.4):
+    rng = np.random.default_rng(seed)
+    A = rng.normal(size=(n_g, m))
+    X = rng.normal(size=(n_g, n_g))
+    S = X @ X.T / n_g + 0.2 * np.eye(n_g)
+    Y = rng.normal(size=(n_p, n_p))
+    R = 0.05 * (Y @ Y.T / n_p + np.eye(n_p))
+    mu_J = 0.5 * rng.normal(size=(n_p, n_g))
+    var_J = rng.uniform(0.0, 0.05, size=(n_p, n_g))
+    proxy = ProxyResponse(A, S, lambda_b)
+    return rng, proxy, R, mu_J, var_J
+
+
+def hand_log_likelihoods(proxy, R, mu_J, var_J, u, dg, dp):
+    """eqs. (L=0), (L=1), (L=2) written out with scipy."""
+    mean_g = proxy.A_n @ u
+    lg0 = mvn.logpdf(dg, mean_g, proxy.Sigma_n)
+    lg2 = mvn.logpdf(dg, proxy.lambda_b * mean_g, proxy.Sigma_n)
+    lp0 = mvn.logpdf(dp, np.zeros(len(dp)), R)
+    lp1 = mvn.logpdf(dp, mu_J @ dg, R + np.diag(var_J @ dg**2))
+    return np.array([lg0 + lp0, lg0 + lp1, lg2 + lp0])
+
+
+def test_enumerated_posterior_matches_hand_computation():
+    rng, proxy, R, mu_J, var_J = make_case(0)
+    params = scm.ScmParameters.from_proxy(proxy, R)
+    u = rng.normal(size=2)
+    dg = proxy.A_n @ u * 0.7 + 0.3 * rng.normal(size=6)
+    dp = mu_J @ dg * 0.5
+    belief = np.array([0.2, 0.5, 0.3])
+    post = scm.mode_posterior(params, u, dg, dp, mu_J, var_J, belief=belief)
+    ll = hand_log_likelihoods(proxy, R, mu_J, var_J, u, dg, dp)
+    w = np.log(belief) + ll
+    expected = np.exp(w - np.logaddexp.reduce(w))
+    assert post.shape == (3,)
+    np.testing.assert_allclose(post, expected, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(scm.log_likelihoods(params, u, dg, dp, mu_J, var_J), ll,
+                               rtol=1e-12, atol=1e-10)
+
+
+def test_trace_enum_elbo_marginals_agree_with_enumeration():
+    rng, proxy, R, mu_J, var_J = make_case(1)
+    params = scm.ScmParameters.from_proxy(proxy, R)
+    u = rng.normal(size=(5, 2))
+    obs = scm.sample_observations(params, u, mu_J, var_J, seed=3)
+    belief = torch.tensor([0.3, 0.3, 0.4], dtype=torch.float64)
+    kw = dict(mu_J=torch.tensor(mu_J), var_J=torch.tensor(var_J), dg=torch.tensor(obs.dg),
+              dp=torch.tensor(obs.dp), belief=belief)
+    elbo = TraceEnum_ELBO(max_plate_nesting=scm.MAX_PLATE_NESTING)
+    marg = elbo.compute_marginals(scm.model, lambda *a, **k: None, params, torch.tensor(u), **kw)
+    probs = marg["tau"].probs.detach().numpy().reshape(5, 3)
+    ours = scm.mode_posterior(params, u, obs.dg, obs.dp, mu_J, var_J, belief=belief.numpy())
+    np.testing.assert_allclose(probs, ours, atol=1e-10)
+
+
+@pytest.mark.parametrize("batch", [(), (4,), (3, 4)])
+def test_batched_log_likelihoods_match_per_element(batch):
+    rng, proxy, R, mu_J, var_J = make_case(2)
+    params = scm.ScmParameters.from_proxy(proxy, R)
+    u = rng.normal(size=batch + (2,))
+    obs = scm.sample_observations(params, u, mu_J, var_J, seed=5)
+    ll = scm.log_likelihoods(params, u, obs.dg, obs.dp, mu_J, var_J)
+    assert ll.shape == batch + (3,)
+    for idx in np.ndindex(*batch):
+        hand = hand_log_likelihoods(proxy, R, mu_J, var_J, u[idx], obs.dg[idx], obs.dp[idx])
+        np.testing.assert_allclose(ll[idx], hand, rtol=1e-12, atol=1e-10)
+
+
+def test_per_step_jacobian_batches_over_steps():
+    rng, proxy, R, mu_J, var_J = make_case(3)
+    params = scm.ScmParameters.from_proxy(proxy, R)
+    u = rng.normal(size=(3, 2))
+    mus = mu_J + 0.1 * rng.normal(size=(3,) + mu_J.shape)
+    vars_ = var_J * rng.uniform(0.5, 2.0, size=(3,) + var_J.shape)
+    obs = scm.sample_observations(params, u, mus, vars_, seed=0, mode=1)
+    ll = scm.log_likelihoods(params, u, obs.dg, obs.dp, mus, vars_)
+    for k in range(3):
+        hand = hand_log_likelihoods(proxy, R, mus[k], vars_[k], u[k], obs.dg[k], obs.dp[k])
+        np.testing.assert_allclose(ll[k], hand, rtol=1e-12, atol=1e-10)
+
+
+def test_do_intervention_equals_design_input():
+    rng, proxy, R, mu_J, var_J = make_case(4)
+    params = scm.ScmParameters.from_proxy(proxy, R)
+    du = torch.tensor(rng.normal(size=2))
+    u_policy = torch.tensor(rng.normal(size=2))
+    obs = scm.sample_observations(params, du.numpy(), mu_J, var_J, seed=1)
+    kw = dict(mu_J=torch.tensor(mu_J), var_J=torch.tensor(var_J), dg=torch.tensor(obs.dg),
+              dp=torch.tensor(obs.dp))
+    enum = lambda fn: poutine.enum(fn, first_available_dim=-3)  # noqa: E731
+    t_do = poutine.trace(enum(scm.intervene(du))).get_trace(params, u_policy, **kw)
+    t_in = poutine.trace(enum(scm.model)).get_trace(params, du, **kw)
+    for site in ("dg", "dp"):
+        a = t_do.nodes[site]["fn"].log_prob(t_do.nodes[site]["value"])
+        b = t_in.nodes[site]["fn"].log_prob(t_in.nodes[site]["value"])
+        torch.testing.assert_close(a, b, rtol=0, atol=1e-12)
+    # the policy's own action would give a different proxy-response mean
+    t_pol = poutine.trace(enum(scm.model)).get_trace(params, u_policy, **kw)
+    assert not torch.allclose(t_pol.nodes["dg"]["fn"].mean, t_do.nodes["dg"]["fn"].mean)
+
+
+def test_sampling_is_deterministic_and_leaves_global_rng_alone():
+    _, proxy, R, mu_J, var_J = make_case(5)
+    params = scm.ScmParameters.from_proxy(proxy, R)
+    u = np.ones((7, 2))
+    state = torch.random.get_rng_state()
+    a = scm.sample_observations(params, u, mu_J, var_J, seed=42)
+    b = scm.sample_observations(params, u, mu_J, var_J, seed=42)
+    c = scm.sample_observations(params, u, mu_J, var_J, seed=43)
+    assert torch.equal(state, torch.random.get_rng_state())
+    for f in ("tau", "dg", "dp"):
+        np.testing.assert_array_equal(getattr(a, f), getattr(b, f))
+    assert not np.array_equal(a.dg, c.dg)
+    g1 = scm.sample_observations(params, u, mu_J, var_J, seed=np.random.default_rng(9))
+    g2 = scm.sample_observations(params, u, mu_J, var_J, seed=np.random.default_rng(9))
+    np.testing.assert_array_equal(g1.dp, g2.dp)
+    t1 = scm.sample_observations(params, u, mu_J, var_J,
+                                 seed=torch.Generator().manual_seed(3))
+    t2 = scm.sample_observations(params, u, mu_J, var_J,
+                                 seed=torch.Generator().manual_seed(3))
+    np.testing.assert_array_equal(t1.dg, t2.dg)
+    pyro.set_rng_seed(0)  # the global seed does not matter either
+    np.testing.assert_array_equal(scm.sample_observations(params, u, mu_J, var_J, seed=42).dg,
+                                  a.dg)
+
+
+@pytest.mark.parametrize("mode", [0, 1, 2])
+def test_sampled_modes_have_the_scm_means(mode):
+    _, proxy, R, mu_J, var_J = make_case(6)
+    params = scm.ScmParameters.from_proxy(proxy, R)
+    u = np.tile([3.0, -2.0], (4000, 1))
+    obs = scm.sample_observations(params, u, mu_J, var_J, seed=mode, mode=mode)
+    assert np.all(obs.tau == mode)
+    lam = (1.0, 1.0, proxy.lambda_b)[mode]
+    se = np.sqrt(np.diag(proxy.Sigma_n) / len(u))
+    assert np.all(np.abs(obs.dg.mean(0) - lam * proxy.A_n @ u[0]) < 5 * se)
+    pred_dp = (mu_J @ obs.dg.T).T if mode == 1 else np.zeros_like(obs.dp)
+    resid = obs.dp - pred_dp
+    assert np.all(np.abs(resid.mean(0)) < 5 * np.sqrt(np.diag(R) + 1.0) / np.sqrt(len(u)))
+    if mode != 1:
+        np.testing.assert_allclose(np.cov(resid.T), R, atol=0.01)
+
+
+def test_bad_inputs_raise_value_errors_naming_the_argument():
+    _, proxy, R, mu_J, var_J = make_case(7)
+    params = scm.ScmParameters.from_proxy(proxy, R)
+    A, S = proxy.A_n, proxy.Sigma_n
+    T = torch.tensor
+    with pytest.raises(ValueError, match="lambda_b.*\\(0, 1\\)"):
+        scm.ScmParameters(T(A), T(S), 1.5, T(R))
+    with pytest.raises(ValueError, match="lambda_b"):
+        scm.ScmParameters(T(A), T(S), 0.0, T(R))
+    with pytest.raises(ValueError, match="R_noise.*positive-definite"):
+        scm.ScmParameters(T(A), T(S), 0.4, T(-R))
+    with pytest.raises(ValueError, match="Sigma_n.*symmetric"):
+        scm.ScmParameters(T(A), T(S + np.triu(np.ones_like(S), 1)), 0.4, T(R))
+    with pytest.raises(ValueError, match="Sigma_n.*shape"):
+        scm.ScmParameters(T(A), T(S[:-1, :-1]), 0.4, T(R))
+    bad = A.copy()
+    bad[0, 0] = np.nan
+    with pytest.raises(ValueError, match="A_n.*finite"):
+        scm.ScmParameters(T(bad), T(S), 0.4, T(R))
+    u, dg, dp = np.ones(2), np.ones(6), np.ones(4)
+    with pytest.raises(ValueError, match="u: expected shape"):
+        scm.log_likelihoods(params, np.ones(3), dg, dp, mu_J, var_J)
+    with pytest.raises(ValueError, match="dg"):
+        scm.log_likelihoods(params, u, np.ones(5), dp, mu_J, var_J)
+    with pytest.raises(ValueError, match="dp.*finite"):
+        scm.log_likelihoods(params, u, dg, np.array([1, np.inf, 0, 0]), mu_J, var_J)
+    with pytest.raises(ValueError, match="mu_J"):
+        scm.log_likelihoods(params, u, dg, dp, mu_J.T, var_J)
+    with pytest.raises(ValueError, match="var_J.*non-negative"):
+        scm.log_likelihoods(params, u, dg, dp, mu_J, -var_J)
+    with pytest.raises(ValueError, match="mode"):
+        scm.sample_observations(params, u, mu_J, var_J, seed=0, mode=3)
+    with pytest.raises(ValueError, match="seed"):
+        scm.sample_observations(params, u, mu_J, var_J, seed=1.5)
+    with pytest.raises(ValueError, match="belief"):
+        scm.mode_posterior(params, u, dg, dp, mu_J, var_J, belief=[1.0, -1.0, 1.0])

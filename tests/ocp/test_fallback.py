@@ -1,0 +1,110 @@
+"""Fault injection: IPOPT fails (status, NaN, time, crash) -> OSQP; OSQP fails too -> hold."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from ocp import make_planner
+
+from .conftest import M, N_P, T
+
+
+@pytest.fixture(scope="module")
+def problem(instances):
+    return instances[2]  # active bounds
+
+
+def _wrap(stage, fn):
+    original = stage.solve_raw
+
+    def solve_raw(problem, params):
+        return fn(original, problem, params)
+
+    stage.solve_raw = solve_raw
+
+
+def test_ipopt_non_success_falls_back_to_osqp(problem):
+    planner = make_planner("ipopt", N_P, M, T, time_budget_s=None, ipopt_options={"ipopt.max_iter": 1})
+    res = planner.solve(problem)
+    assert res.backend == "osqp" and res.status == "optimal"
+    assert res.reason.startswith("ipopt: non-success status (Maximum_Iterations_Exceeded)")
+
+
+def test_ipopt_nan_falls_back_to_osqp(problem):
+    planner = make_planner("ipopt", N_P, M, T, time_budget_s=None)
+    _wrap(planner.stages[0], lambda f, p, a: (np.full((T, M), np.nan), True, "Solve_Succeeded"))
+    res = planner.solve(problem)
+    assert res.backend == "osqp" and res.reason == "ipopt: returned NaN/inf"
+    assert np.all(np.isfinite(res.u_sequence))
+
+
+def test_ipopt_over_time_budget_falls_back_to_osqp(problem):
+    planner = make_planner("ipopt", N_P, M, T, time_budget_s=0.2)
+
+    def slow(f, p, a):
+        time.sleep(0.25)
+        return f(p, a)
+
+    _wrap(planner.stages[0], slow)
+    res = planner.solve(problem)
+    assert res.backend == "osqp"
+    assert res.reason.startswith("ipopt: time budget exceeded")
+
+
+def test_ipopt_crash_falls_back_to_osqp(problem):
+    planner = make_planner("ipopt", N_P, M, T, time_budget_s=None)
+
+    def crash(f, p, a):
+        raise RuntimeError("injected")
+
+    _wrap(planner.stages[0], crash)
+    res = planner.solve(problem)
+    assert res.backend == "osqp" and "raised RuntimeError: injected" in res.reason
+
+
+def test_bound_violation_is_rejected(problem):
+    planner = make_planner("ipopt", N_P, M, T, time_budget_s=None)
+    _wrap(planner.stages[0], lambda f, p, a: (np.full((T, M), 2 * p.u_max), True, "ok"))
+    res = planner.solve(problem)
+    assert res.backend == "osqp" and "violates its bounds" in res.reason
+
+
+def test_osqp_failure_too_gives_hold(problem):
+    planner = make_planner(
+        "ipopt",
+        N_P,
+        M,
+        T,
+        time_budget_s=None,
+        ipopt_options={"ipopt.max_iter": 1},
+        osqp_settings={"max_iter": 1, "polishing": False},
+    )
+    res = planner.solve(problem)
+    assert res.backend == "hold" and res.status == "hold"
+    np.testing.assert_array_equal(res.u_sequence, 0.0)
+    assert "ipopt: non-success" in res.reason and "osqp: non-success" in res.reason
+
+
+def test_codegen_failure_falls_back_to_osqp(problem, codegen_cache):
+    planner = make_planner("codegen", N_P, M, T, time_budget_s=None, cache_dir=codegen_cache)
+    _wrap(planner.stages[0], lambda f, p, a: (np.zeros((T, M)), False, "qrqp failed (injected)"))
+    res = planner.solve(problem)
+    assert res.backend == "osqp" and res.reason.startswith("codegen: non-success")
+
+
+def test_small_overshoot_is_clipped_and_flagged(problem):
+    planner = make_planner("osqp", N_P, M, T, fallback=False, time_budget_s=None)
+
+    def overshoot(f, p, a):
+        u, ok, status = f(p, a)
+        u = u.copy()
+        u[0, 0] = p.u_max + 5e-7  # within the acceptance tolerance, outside the box
+        return u, ok, status
+
+    _wrap(planner.stages[0], overshoot)
+    res = planner.solve(problem)
+    assert res.backend == "osqp" and res.clipped
+    assert np.max(np.abs(res.u_sequence)) <= problem.u_max

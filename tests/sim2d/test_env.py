@@ -1,0 +1,181 @@
+"""The Gymnasium env and the Plant protocol (sim2d/env.py)."""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import gymnasium
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import sim2d
+from cadet_ppl.plant import Observation, Plant
+from sim2d import IndirectManipulationEnv, deformation_transmission_ratio, make_env, shape_error
+
+REPO = Path(__file__).resolve().parents[2]
+INFO_KEYS = {
+    "mode",
+    "dtr",
+    "engaged",
+    "contact_force",
+    "adhesion_intact",
+    "time_s",
+    "proxy_features_true",
+    "target_features_true",
+    "shape_error_mm",
+    "grasp_offset_mm",
+}
+
+
+# check_env recommends a [-1, 1] action Box; the issue specifies Box(-u_max, u_max) in mm.
+@pytest.mark.filterwarnings("ignore:.*symmetric and normalized space.*:UserWarning")
+@pytest.mark.parametrize("mode", ["decoupled", "coupled", "blocked"])
+def test_check_env(mode: str) -> None:
+    env = gymnasium.make("sim2d/Pancreas-v0", mode=mode, render_mode="rgb_array")
+    check_env(env.unwrapped)
+    assert isinstance(env.unwrapped, IndirectManipulationEnv)
+
+
+def test_registration() -> None:
+    env = gymnasium.make("sim2d/Pancreas-v0", mode="blocked")
+    assert env.unwrapped.mode == "blocked" and env.unwrapped.scenario.name == "pancreas"
+    obs, info = env.reset(seed=3)
+    assert obs["proxy"].shape == (6, 2) and obs["target"].shape == (6, 2)
+    assert info["trial"]["seed"] == 3
+    env2 = gymnasium.make("sim2d/Mesentery-v0")
+    assert env2.unwrapped.scenario.name == "mesentery"
+    env.close()
+    env2.close()
+
+
+def test_plant_protocol() -> None:
+    env = make_env("pancreas", mode="coupled", seed=1)
+    assert isinstance(env, Plant)
+    assert env.action_dim == 2 and env.u_max_mm == 5.0 and env.control_period_s == 0.1
+    obs, info = env.reset_plant(4)
+    assert isinstance(obs, Observation) and obs.proxy_features.shape == (12,)
+    assert obs.target_features.shape == (12,) and env.desired_target.shape == (12,)
+    assert obs.time_s == 0.0 and np.array_equal(obs.grasp_offset_mm, np.zeros(2))
+    assert INFO_KEYS <= set(info)
+    g0, p0 = info["proxy_features_true"], info["target_features_true"]
+    obs, info = env.apply(np.array([3.0, 1.0]))
+    assert info["dtr"] == deformation_transmission_ratio(
+        info["proxy_features_true"] - g0, info["target_features_true"] - p0
+    )
+    assert INFO_KEYS <= set(info) and obs.time_s == pytest.approx(0.1)
+    assert np.allclose(obs.grasp_offset_mm, [3.0, 1.0])
+    assert info["mode"] == "coupled" and isinstance(info["engaged"], bool)
+    noise = obs.proxy_features - info["proxy_features_true"]
+    assert 0 < np.abs(noise).max() < 1.0  # Gaussian tracking noise on the observation only
+
+
+def test_dtr_and_shape_error_formulas() -> None:
+    dg = np.array([[3.0, 4.0], [0.0, 1.0]])  # mean norm 3
+    dp = np.array([[0.3, 0.4], [0.0, 0.0], [0.6, 0.8]])  # mean norm 0.5
+    assert deformation_transmission_ratio(dg, dp) == pytest.approx(0.5 / 3, rel=1e-6)
+    assert deformation_transmission_ratio(np.zeros(4), np.zeros(4)) == 0.0
+    assert shape_error(np.array([0.0, 0, 3, 4]), np.zeros(4)) == pytest.approx(2.5)
+
+
+def test_command_and_workspace_bounds() -> None:
+    env = make_env("pancreas", mode="coupled", seed=0)
+    _, _, _, _, info = env.step(np.array([50.0, -7.0]))
+    assert np.allclose(info["grasp_offset_mm"], [5.0, -5.0])
+    for _ in range(12):
+        _, _, _, _, info = env.step(np.array([5.0, 0.0]))
+    assert np.allclose(info["grasp_offset_mm"], [40.0, -5.0])
+    with pytest.raises(ValueError, match="action"):
+        env.step(np.array([np.nan, 0.0]))
+
+
+def test_reset_options_and_rng() -> None:
+    env = make_env("pancreas", mode="coupled", seed=0)
+    _, info = env.reset(seed=2, options={"mode": "blocked"})
+    assert env.mode == "blocked" and info["trial"]["obstacle"] is not None
+    s1 = env.reset()[1]["trial"]["seed"]
+    s2 = env.reset()[1]["trial"]["seed"]
+    assert s1 != s2
+    with pytest.raises(ValueError, match="unknown"):
+        env.reset(options={"colour": 1})
+
+
+def _trajectory_digest(mode: str, seed: int, cycles: int = 30) -> str:
+    env = make_env("pancreas", mode=mode, seed=seed)
+    rng = np.random.default_rng(seed)
+    h = hashlib.sha256()
+    goal = env.setup.desired_grasp_offset_mm
+    for k in range(cycles):
+        u = np.clip(goal / 5, -5, 5) if k < 15 else rng.uniform(-5, 5, 2)
+        obs, r, _, _, info = env.step(u)
+        h.update(obs["proxy"].tobytes() + obs["target"].tobytes())
+        h.update(env.scene.positions.tobytes() + np.float64(info["contact_force"]).tobytes())
+    return h.hexdigest()
+
+
+def test_determinism_in_process_and_across_processes() -> None:
+    here = _trajectory_digest("blocked", 7)
+    assert here == _trajectory_digest("blocked", 7)
+    assert here != _trajectory_digest("blocked", 8)
+    code = (
+        "import sys; sys.path.insert(0, {repo!r}); sys.path.insert(0, {tests!r});"
+        "from test_env import _trajectory_digest; print(_trajectory_digest('blocked', 7))"
+    )
+    env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONHASHSEED="123")
+    out = subprocess.run(
+        [sys.executable, "-c", code.format(repo=str(REPO), tests=str(Path(__file__).parent))],
+        capture_output=True,
+        text=True,
+        env=env,
+        check=True,
+        cwd=str(REPO),
+    )
+    assert out.stdout.strip() == here
+
+
+@pytest.mark.parametrize("mode", ["decoupled", "coupled", "blocked"])
+def test_random_walk_60s_is_stable(mode: str) -> None:
+    """60 s of random grasper steps ≤ 5 mm within the workspace: finite, bounded strain
+    (no spring is ever deformed by more than the grasper's reach)."""
+    env = make_env("pancreas", mode=mode, seed=11)
+    rng = np.random.default_rng(11)
+    st = env.setup
+    reach = env.scenario.grasper.workspace_mm
+    worst = 0.0
+    for _ in range(int(60.0 / env.control_period_s)):
+        u = rng.normal(size=2)
+        u *= rng.uniform(0, 5.0) / np.linalg.norm(u)
+        obs, r, term, trunc, info = env.step(u)
+        x = env.scene.positions
+        assert np.isfinite(x).all() and np.isfinite(r) and np.isfinite(info["dtr"])
+        e = st.edges
+        strain = (
+            np.linalg.norm(
+                x[e[:, 1]] - x[e[:, 0]] - (st.rest[e[:, 1]] - st.rest[e[:, 0]]), axis=1
+            ).max()
+            / reach
+        )
+        worst = max(worst, strain)
+    assert worst < 1.0, worst
+    assert info["time_s"] == pytest.approx(60.0)
+
+
+def test_scene_snapshot_is_plain_and_cheap() -> None:
+    env = make_env("pancreas", mode="blocked", seed=0)
+    env.step(np.array([5.0, 0.0]))
+    snap = env.scene_snapshot()
+    assert snap["proxy_nodes"].shape == (24, 2) and snap["target_nodes"].shape == (10, 2)
+    assert snap["proxy_springs"].max() < 24 and snap["target_springs"].max() < 10
+    adh = snap["adhesion"]
+    assert adh["endpoints"].shape == (len(adh["broken"]), 2, 2)
+    assert adh["stretch"].shape == adh["load"].shape == adh["broken"].shape
+    assert snap["obstacles"][0]["type"] == "segment"
+    assert snap["obstacles"][0]["points"].shape == (2, 2)
+    assert snap["desired_target"].shape == (6, 2) and snap["mode"] in sim2d.MODES
+    assert np.allclose(snap["grasp_offset_mm"], [5.0, 0.0])
+    for v in snap.values():
+        assert isinstance(v, np.ndarray | list | dict | float | int | bool | str | np.bool_)

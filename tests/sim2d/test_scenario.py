@@ -1,0 +1,124 @@
+"""Scenario dataclasses, TOML round trip and bad input (sim2d/scenario.py)."""
+
+from __future__ import annotations
+
+import ast
+import dataclasses
+import inspect
+import math
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import sim2d.scenario as scenario_mod
+from sim2d import Scenario, load_scenario, make_env, scenario_names
+
+
+def test_packaged_scenarios_load() -> None:
+    assert {"pancreas", "mesentery"} <= set(scenario_names())
+    for name in ("pancreas", "mesentery"):
+        sc = load_scenario(name)
+        assert sc.name == name
+        assert len(sc.features.proxy_nodes) == 6  # n_g = 12
+        assert len(sc.features.target_nodes) == 6  # n_p = 12
+
+
+@pytest.mark.parametrize("name", ["pancreas", "mesentery"])
+def test_toml_round_trip(name: str, tmp_path) -> None:
+    sc = load_scenario(name)
+    assert Scenario.from_toml(sc.to_toml()) == sc
+    path = tmp_path / "s.toml"
+    path.write_text(sc.to_toml())
+    assert load_scenario(str(path)) == sc
+    assert math.isinf(load_scenario(path).events.adhesion_failure_time_s)
+
+
+@settings(max_examples=25, deadline=None)
+@given(k=st.floats(1.0, 1e4), m=st.floats(1e-4, 1.0), t=st.floats(0.0, 100.0))
+def test_round_trip_property(k: float, m: float, t: float) -> None:
+    sc = load_scenario("pancreas").with_overrides(
+        {"adhesion.stiffness": k, "simulation.node_mass": m, "events__adhesion_failure_time_s": t}
+    )
+    back = Scenario.from_toml(sc.to_toml())
+    assert back == sc and back.adhesion.stiffness == k
+
+
+def test_every_field_has_a_docstring() -> None:
+    tree = ast.parse(inspect.getsource(scenario_mod))
+    for cls in [n for n in tree.body if isinstance(n, ast.ClassDef)]:
+        body = cls.body
+        for i, node in enumerate(body):
+            if isinstance(node, ast.AnnAssign):
+                nxt = body[i + 1] if i + 1 < len(body) else None
+                assert isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant), (
+                    f"{cls.name}.{node.target.id} has no docstring"
+                )
+    for cls in (Scenario, scenario_mod.OrganConfig, scenario_mod.SimulationConfig):
+        assert dataclasses.is_dataclass(cls) and cls.__dataclass_params__.frozen
+
+
+def _toml_with(section: str, line: str) -> str:
+    text = load_scenario("pancreas").to_toml()
+    return text.replace(f"[{section}]\n", f"[{section}]\n{line}\n", 1)
+
+
+@pytest.mark.parametrize(
+    ("text", "field"),
+    [
+        (lambda: _toml_with("proxy", "stifness = 3.0"), "proxy.stifness"),
+        (lambda: "colour = 1\n", "colour"),
+        (lambda: _toml_with("target", "cols = 5.5").replace("cols = 5\n", "", 1), "target.cols"),
+    ],
+)
+def test_unknown_or_mistyped_field_is_named(text, field: str) -> None:
+    with pytest.raises(ValueError, match=field.replace(".", r"\.")):
+        Scenario.from_toml(text())
+
+
+def test_unknown_scenario_name_and_missing_file(tmp_path) -> None:
+    with pytest.raises(ValueError, match="unknown scenario 'liver'"):
+        load_scenario("liver")
+    with pytest.raises(ValueError, match="not found"):
+        load_scenario(str(tmp_path / "nope.toml"))
+
+
+def test_malformed_toml() -> None:
+    with pytest.raises(ValueError, match="malformed scenario TOML"):
+        Scenario.from_toml("[proxy\nstiffness = ")
+
+
+@pytest.mark.parametrize(
+    ("key", "value", "field"),
+    [
+        ("proxy.stiffness", -5.0, "stomach.stiffness"),
+        ("target.anchor_stiffness", -1.0, "pancreas.anchor_stiffness"),
+        ("adhesion.stiffness", 0.0, "adhesion.stiffness"),
+        ("simulation.node_mass", 0.0, "simulation.node_mass"),
+        ("simulation.cfl", 2.5, "simulation.cfl"),
+        ("features.noise_std_mm", (0.2, 0.1), "features.noise_std_mm"),
+        ("randomization.adhesion_density", (0.5, 1.5), "randomization.adhesion_density"),
+        ("features.proxy_nodes", ((9, 9),), "features.proxy_nodes"),
+        ("events.adhesion_failure_time_s", -1.0, "events.adhesion_failure_time_s"),
+    ],
+)
+def test_non_physical_values_are_named(key: str, value, field: str) -> None:
+    with pytest.raises(ValueError, match=field.replace(".", r"\.")):
+        load_scenario("pancreas").with_overrides({key: value})
+
+
+def test_obstacle_overlapping_target_at_rest() -> None:
+    # a segment through the pancreas' top row at rest
+    with pytest.raises(ValueError, match=r"obstacle\.fixed_segment_mm.*overlaps"):
+        make_env("pancreas", mode="blocked", obstacle__fixed_segment_mm=(15.0, -8.0, 65.0, -8.0))
+    env = make_env("pancreas", mode="blocked", obstacle__fixed_segment_mm=(75.0, -30, 75.0, 5.0))
+    assert env.scene_snapshot()["obstacles"][0]["points"][0, 0] == 75.0
+
+
+def test_unknown_overrides() -> None:
+    with pytest.raises(ValueError, match="unknown scenario field 'proxy.colour'"):
+        load_scenario("pancreas").with_overrides({"proxy.colour": 1})
+    with pytest.raises(ValueError, match="unknown option 'stiffness'"):
+        make_env("pancreas", stiffness=3.0)
+    with pytest.raises(ValueError, match="mode"):
+        make_env("pancreas", mode="stuck")

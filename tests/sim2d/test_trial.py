@@ -1,0 +1,116 @@
+"""Per-trial randomisation, desired targets, the Blocked protocol and events (sim2d/trial.py)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from sim2d import load_scenario, make_env, sample_trial
+
+SC = load_scenario("pancreas")
+
+
+def drive_to(env, goal, max_cycles: int = 40, stop_on_engage: bool = False):
+    """Task motion: grasper towards ``goal`` (mm offset) in steps of at most u_max."""
+    info = env._info()
+    for _ in range(max_cycles):
+        u = np.clip(goal - info["grasp_offset_mm"], -env.u_max_mm, env.u_max_mm)
+        _, _, _, _, info = env.step(u)
+        if stop_on_engage and info["engaged"]:
+            break
+    return info
+
+
+def test_same_seed_same_trial_different_seed_different() -> None:
+    a, b, c = (sample_trial(SC, "blocked", s) for s in (5, 5, 6))
+    assert np.array_equal(a.desired_target, b.desired_target)
+    assert np.array_equal(a.obstacle, b.obstacle) and a.adhesion_k == b.adhesion_k
+    assert not np.array_equal(a.desired_target, c.desired_target)
+
+
+def test_randomisation_covers_its_ranges() -> None:
+    trials = [sample_trial(SC, "blocked", s) for s in range(30)]
+    assert len({tuple(t.grasp) for t in trials}) == len(SC.grasper.candidates)
+    assert len({len(t.adhesion) for t in trials}) >= 2
+    noise = [t.noise_std_mm for t in trials]
+    assert SC.features.noise_std_mm[0] <= min(noise) < max(noise) <= SC.features.noise_std_mm[1]
+    angles = {
+        round(float(np.arctan2(*np.diff(t.obstacle.reshape(2, 2), axis=0)[0])), 3) for t in trials
+    }
+    assert len(angles) > 20  # orientation varies
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_coupled_desired_target_reachable(seed: int) -> None:
+    env = make_env("pancreas", mode="coupled", seed=seed, noise_std_mm=0.0)
+    e0 = env._info()["shape_error_mm"]
+    assert 18.0 <= e0 <= 40.0, e0
+    goal = env.setup.desired_grasp_offset_mm
+    assert np.all(np.abs(goal) <= env.scenario.grasper.workspace_mm)
+    info = drive_to(env, goal)
+    assert info["shape_error_mm"] < 0.5
+
+
+def test_unreachable_desired_target() -> None:
+    env = make_env("pancreas", mode="coupled", seed=1, reachable=False)
+    info = drive_to(env, env.setup.desired_grasp_offset_mm)
+    assert info["shape_error_mm"] >= SC.desired.unreachable_offset_mm[0] - 1e-6
+
+
+@pytest.mark.parametrize("seed", range(10))
+def test_blocked_protocol(seed: int) -> None:
+    """Not engaged during N_0 = 10 bounded ±5 mm probes; engaged by task motion to p_d."""
+    env = make_env("pancreas", mode="blocked", seed=seed)
+    rng = np.random.default_rng(100 + seed)
+    for k in range(10):
+        if k % 2 == 0:
+            d = rng.normal(size=2)
+            u = 5.0 * d / np.linalg.norm(d)
+        else:
+            u = -u
+        _, _, _, _, info = env.step(u)
+        assert not info["engaged"] and info["mode"] == "coupled"
+    info = drive_to(env, env.setup.desired_grasp_offset_mm, stop_on_engage=True)
+    assert info["engaged"] and info["mode"] == "blocked"
+
+
+def test_decoupled_has_no_adhesion_but_a_desired_target() -> None:
+    env = make_env("pancreas", mode="decoupled", seed=2)
+    assert len(env.setup.adhesion) == 0 and env.setup.obstacle is None
+    info = drive_to(env, env.setup.desired_grasp_offset_mm)
+    assert info["shape_error_mm"] > 15.0  # unreachable in effect
+
+
+def test_adhesion_density_override() -> None:
+    n_all = len(SC.adhesion.pairs)
+    assert len(make_env(adhesion_density=1.0).setup.adhesion) == n_all
+    assert len(make_env(adhesion_density=0.5).setup.adhesion) == round(0.5 * n_all)
+    env = make_env(adhesion_density=0.0)
+    assert env._info()["mode"] == "decoupled"
+
+
+def test_scheduled_adhesion_failure() -> None:
+    env = make_env("pancreas", mode="coupled", seed=0, adhesion_failure_time_s=0.5)
+    modes = [env.step(np.array([2.0, 0.0]))[4]["mode"] for _ in range(8)]
+    assert modes[:4] == ["coupled"] * 4 and set(modes[4:]) == {"decoupled"}
+    for _ in range(10):  # the released target springs back to rest
+        env.step(np.zeros(2))
+    info = env.step(np.array([3.0, 0.0]))[4]
+    assert info["adhesion_intact"] == 0 and info["dtr"] < 0.01
+    assert env.scene_snapshot()["adhesion"]["broken"].all()
+
+
+def test_scheduled_obstacle_appears_ahead_of_the_target() -> None:
+    env = make_env("pancreas", mode="coupled", seed=0, obstacle_appear_time_s=0.4)
+    goal = env.setup.desired_grasp_offset_mm
+    assert env.scene_snapshot()["obstacles"] == []
+    info = drive_to(env, goal / 4.0, max_cycles=4)  # t = 0.4 s
+    assert len(env.scene_snapshot()["obstacles"]) == 1 and not info["engaged"]
+    info = drive_to(env, goal, stop_on_engage=True)
+    assert info["engaged"] and info["mode"] == "blocked"
+
+
+def test_overstretched_adhesion_breaks() -> None:
+    env = make_env("pancreas", mode="blocked", seed=0, adhesion__break_extension_mm=6.0)
+    info = drive_to(env, np.array([40.0, 0.0]))
+    assert info["adhesion_intact"] < len(env.setup.adhesion)

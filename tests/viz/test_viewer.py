@@ -1,0 +1,102 @@
+"""viz/viewer.py and viz/cli.py without a browser: publishing, playback, restart, ports."""
+
+from __future__ import annotations
+
+import socket
+import time
+
+import numpy as np
+
+from cadet_ppl.trial_log import load_trial
+from viz import cli
+from viz.synthetic import synthetic_frames
+from viz.viewer import LiveViewer, ReplayViewer
+
+
+def test_publish_is_cheap_and_renders(live_viewer):
+    frames = synthetic_frames(40)
+    for f in frames:
+        live_viewer.publish(f)
+    assert len(live_viewer.timeline) == 40 and live_viewer.published == 40
+    assert live_viewer.render_once(force_plots=True) or live_viewer._shown is not None
+    assert live_viewer.cursor == 39  # follows the newest frame
+    arr = live_viewer.timeline.arrays()
+    np.testing.assert_allclose(arr["belief"][-1], frames[-1]["belief"])
+    assert "cadet-status" in live_viewer.panel.status.content
+    assert "task" in live_viewer.panel.status.content or "hold" in live_viewer.panel.status.content
+    # the render thread draws on its own within a few periods
+    deadline = time.monotonic() + 5
+    while live_viewer.stats["scene_updates"] < 1 and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert live_viewer.stats["scene_updates"] >= 1
+
+
+def test_time_reset_starts_a_new_history(live_viewer):
+    for f in synthetic_frames(10):
+        live_viewer.publish(f)
+    live_viewer.publish({"t": 0.0, "belief": [1 / 3] * 3, "entropy": np.log(3), "error": 5.0})
+    assert len(live_viewer.timeline) == 1
+
+
+def test_restart_callback_gets_the_selection(live_viewer):
+    got = []
+    live_viewer.on_restart(got.append)
+    live_viewer.panel.scenario.value = "other"
+    live_viewer.panel.policy.value = "none"
+    for f in synthetic_frames(5):
+        live_viewer.publish(f)
+    live_viewer._fire_restart(live_viewer.panel.selection())
+    assert got == [{"scenario": "other", "mode": "decoupled", "policy": "none"}]
+    assert len(live_viewer.timeline) == 0  # history cleared for the new run
+
+
+def test_taken_port_moves_to_a_free_one():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        taken = s.getsockname()[1]
+        v = LiveViewer(host="127.0.0.1", port=taken, verbose=False)
+        try:
+            assert v.port != taken and v.url == f"http://127.0.0.1:{v.port}/"
+        finally:
+            v.close()
+            v.close()  # idempotent
+
+
+def test_replay_playback_controls(trial_dir):
+    log = load_trial(trial_dir)
+    v = ReplayViewer(log, port=0, verbose=False, autoplay=False)
+    try:
+        v.seek(10)
+        v.render_once()
+        assert v.cursor == 10 and v.panel.scrub.value == 10
+        v.step(1)
+        assert v.cursor == 11
+        v.step(-5)
+        assert v.cursor == 6
+        v.seek(10_000)
+        assert v.cursor == len(log) - 1
+        v.play()  # at the end: play restarts from the beginning
+        assert v.cursor == 0 and v.playing
+        v.speed = 4.0
+        v._advance(1.0)  # 1 s wall at 4x = 4 s of trial time (dt = 0.1 s)
+        assert v.cursor == 40
+        v.pause()
+        v._advance(1.0)
+        assert v.cursor == 40 and not v.playing
+        v._advance(0.0)
+        v.render_once(force_plots=True)
+        assert v.panel.error_plot.data[0].shape[0] == 41
+    finally:
+        v.close()
+
+
+def test_cli_serves_for_duration(trial_dir, capsys):
+    assert cli.main([str(trial_dir), "--port", "0", "--duration", "0.3"]) == 0
+    out = capsys.readouterr().out
+    assert "viewer: http://127.0.0.1:" in out and "60 cycles" in out
+
+
+def test_cli_rejects_a_non_trial_dir(tmp_path, capsys):
+    assert cli.main([str(tmp_path), "--duration", "0"]) == 2
+    assert "not a trial directory" in capsys.readouterr().err
