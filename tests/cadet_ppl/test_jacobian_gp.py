@@ -137,7 +137,7 @@ def test_window_uses_only_the_last_pairs() -> None:
 
 
 def test_min_pairs_and_static_window() -> None:
-    gp = AdhesionJacobianGP(2, 2, min_pairs=2)
+    gp = AdhesionJacobianGP(2, 2, min_pairs=2, pinv_atol=0.0)
     assert not gp.add_pair(np.zeros(2), np.array([1.0, 0.0]), np.ones(2))
     assert gp.add_pair(np.zeros(2), np.array([0.0, 1.0]), np.ones(2))
     static = AdhesionJacobianGP(2, 2, min_pairs=1)
@@ -158,7 +158,7 @@ def test_predictive_cov_is_the_eq_L1_gp_term() -> None:
 
 # ---------------------------------------------------------- bounded set
 def test_bounded_training_set_oldest() -> None:
-    gp = AdhesionJacobianGP(2, 1, window=1, max_train=5, eviction="oldest")
+    gp = AdhesionJacobianGP(2, 1, window=1, max_train=5, eviction="oldest", pinv_atol=0.0)
     for k in range(8):
         gp.add_pair(np.array([float(k), 0.0]), np.array([1.0, 0.0]), np.array([0.5]))
     X, _ = gp.training_data
@@ -167,7 +167,7 @@ def test_bounded_training_set_oldest() -> None:
 
 
 def test_bounded_training_set_redundant_keeps_coverage() -> None:
-    gp = AdhesionJacobianGP(2, 1, window=1, max_train=3)
+    gp = AdhesionJacobianGP(2, 1, window=1, max_train=3, pinv_atol=0.0)
     for x in (0.0, 10.0, 20.0):
         gp.add_pair(np.array([x, 0.0]), np.array([1.0, 0.0]), np.array([0.5]))
     # a new point next to x = 10: the older of that close pair goes
@@ -194,7 +194,7 @@ def test_gate_requires_consecutive_confident_updates() -> None:
 
 
 def test_observe_applies_the_gate() -> None:
-    gp = AdhesionJacobianGP(2, 1, min_pairs=1)
+    gp = AdhesionJacobianGP(2, 1, min_pairs=1, pinv_atol=0.0)
     gate = CoupledGate(0.85, 2)
     g, dg, dp = np.zeros(2), np.array([1.0, 0.0]), np.array([0.3])
     assert not gp.observe(gate, 0.9, g, dg, dp)
@@ -284,3 +284,16 @@ def test_bad_gate_arguments(kw: dict, name: str) -> None:
 def test_bad_gate_belief(b1: float) -> None:
     with pytest.raises(ValueError, match="b1"):
         CoupledGate().update(b1)
+
+
+def test_noise_only_window_gives_no_training_point() -> None:
+    """A settled window (tracking noise only) must not become a Jacobian estimate."""
+    rng = np.random.default_rng(3)
+    gp = AdhesionJacobianGP(12, 8)
+    for _ in range(15):
+        gp.add_pair(np.zeros(12), rng.normal(0, 0.14, 12), rng.normal(0, 0.14, 8))
+    assert gp.n_train == 0
+    gp_plain = AdhesionJacobianGP(12, 8, pinv_atol=0.0)
+    for _ in range(15):
+        gp_plain.add_pair(np.zeros(12), rng.normal(0, 0.14, 12), rng.normal(0, 0.14, 8))
+    assert gp_plain.n_train == 6  # the paper's plain pseudo-inverse is still reachable

@@ -1,0 +1,400 @@
+"""The one-step structural causal model of §IV as a Pyro model.
+
+One observation step of the SCM (Fig. ``diagram``, eqs. (L=0), (L=1), (L=2) and
+the likelihood decomposition of §IV-C):
+
+.. math::
+
+    u &\\sim \\text{exogenous design / policy input}\\\\
+    \\tau &\\sim \\mathrm{Categorical}(b)\\\\
+    \\Delta g \\mid u, \\tau &\\sim \\mathcal N(\\lambda_\\tau A_n u,\\ \\Sigma_n),
+        \\qquad \\lambda = (1, 1, \\lambda_b)\\\\
+    \\Delta p \\mid \\Delta g, \\tau &\\sim
+        \\mathcal N(\\mathbb 1[\\tau=1]\\,\\mu_J \\Delta g,\\ \\Sigma_{p,\\tau}),
+        \\quad \\Sigma_{p,1} = \\mathrm{diag}(\\Sigma^{GP}_p(\\Delta g)) + R_{noise},
+        \\ \\Sigma_{p,0} = \\Sigma_{p,2} = R_{noise}.
+
+Sites (what a Pyro script may condition, intervene on or enumerate):
+
+* ``"u"`` — the action. It is an observed ``Delta`` at the policy's action and
+  masked out of the joint density: the SCM does not model the task policy, the
+  action is its exogenous input. The probe of §V-B is the intervention
+  do(δu): ``pyro.poutine.do(model, data={"u": du})`` (see :func:`intervene`),
+  which makes Δg and Δp respond to δu whatever the policy proposed. Passing the
+  probe directly as ``u`` (the *design input*, as in ``pyro.contrib.oed``) gives
+  the same distribution of (τ, Δg, Δp); a test checks this.
+* ``"tau"`` — the transmission mode, marked ``infer={"enumerate": "parallel"}``.
+* ``"dg"`` (Δg, event (n_g,)) and ``"dp"`` (Δp, event (n_p,)).
+
+Batching: ``u`` of shape (m,), (N, m) or (C, N, m). The batch dimensions are
+``pyro.plate("steps", N, dim=-1)`` and ``pyro.plate("candidates", C, dim=-2)``
+(for instance N observation steps, or C candidate probes). Each batch element
+has its own τ drawn from ``belief``; ``MAX_PLATE_NESTING = 2``, so parallel
+enumeration puts τ at dim -3.
+
+Everything is float64. :func:`proxy_response_dist` and
+:func:`target_response_dist` are the two factors of the per-step likelihood and
+:func:`observe_step` the per-step observation block, so a multi-cycle (HMM)
+model can reuse them under ``pyro.markov`` with its own τ chain.
+
+Numpy-facing helpers: :func:`log_likelihoods` (per-mode log L, the ``pyro``
+belief backend), :func:`mode_posterior` (enumerated posterior of τ) and
+:func:`sample_observations` (synthetic data, deterministic given a seed).
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import pyro
+import pyro.distributions as dist
+import torch
+from numpy.typing import ArrayLike, NDArray
+from pyro import poutine
+
+from cadet_ppl.proxy_response import ProxyResponse
+
+Array = NDArray[np.float64]
+Tensor = torch.Tensor
+DTYPE = torch.float64
+N_MODES = 3
+MAX_PLATE_NESTING = 2
+PLATE_NAMES = ("candidates", "steps")
+UNIFORM_BELIEF = (1.0 / 3.0, 1.0 / 3.0, 1.0 / 3.0)
+
+
+def _t(x: ArrayLike | Tensor) -> Tensor:
+    if isinstance(x, torch.Tensor):
+        return x.to(DTYPE)
+    return torch.from_numpy(np.array(x, dtype=np.float64))  # a copy: inputs may be read-only
+
+
+def _check_matrix(name: str, x: Any, shape: tuple[int, ...], form: str) -> Array:
+    a = np.asarray(x.detach().cpu().numpy() if isinstance(x, torch.Tensor) else x,
+                   dtype=np.float64)
+    if a.shape != shape:
+        raise ValueError(f"{name}: expected {form} of shape {shape}, got {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{name}: expected finite values (got NaN or inf)")
+    return a
+
+
+@dataclass(frozen=True, eq=False)
+class ScmParameters:
+    """The per-trial constants of the SCM, as float64 tensors.
+
+    Attributes:
+        A_n: (n_g, m) nominal proxy-response matrix (mm per mm), §IV-C.
+        Sigma_n: (n_g, n_g) proxy-response covariance (mm²), SPD.
+        lambda_b: blocked attenuation λ_b in (0, 1) (eq. L=2).
+        R_noise: (n_p, n_p) effective target-response noise covariance (mm²), SPD.
+        scale_tril_n: (n_g, n_g) Cholesky factor of Σ_n (derived).
+    """
+
+    A_n: Tensor
+    Sigma_n: Tensor
+    lambda_b: float
+    R_noise: Tensor
+    scale_tril_n: Tensor | None = None
+
+    def __post_init__(self) -> None:
+        A = np.asarray(_t(self.A_n).numpy())
+        if A.ndim != 2:
+            raise ValueError(f"A_n: expected a 2-D array (n_g, m), got shape {A.shape}")
+        n_g = A.shape[0]
+        _check_matrix("A_n", A, A.shape, "a finite matrix")
+        S = _check_matrix("Sigma_n", self.Sigma_n, (n_g, n_g), "an SPD covariance (n_g, n_g)")
+        R = np.asarray(_t(self.R_noise).numpy())
+        n_p = R.shape[0] if R.ndim == 2 else -1
+        R = _check_matrix("R_noise", R, (n_p, n_p), "an SPD covariance (n_p, n_p)")
+        lam = float(self.lambda_b)
+        if not (0.0 < lam < 1.0):
+            raise ValueError(f"lambda_b={self.lambda_b!r}: expected a number in (0, 1)")
+        for name, M in (("Sigma_n", S), ("R_noise", R)):
+            if not np.allclose(M, M.T, atol=1e-10 * max(1.0, float(np.abs(M).max()))):
+                raise ValueError(f"{name}: expected a symmetric matrix")
+            try:
+                np.linalg.cholesky(0.5 * (M + M.T))
+            except np.linalg.LinAlgError:
+                raise ValueError(f"{name}: expected a positive-definite covariance") from None
+        S, R = 0.5 * (S + S.T), 0.5 * (R + R.T)
+        object.__setattr__(self, "A_n", _t(A))
+        object.__setattr__(self, "Sigma_n", _t(S))
+        object.__setattr__(self, "R_noise", _t(R))
+        object.__setattr__(self, "lambda_b", lam)
+        object.__setattr__(self, "scale_tril_n", torch.linalg.cholesky(_t(S)))
+
+    @classmethod
+    def from_proxy(cls, proxy: ProxyResponse, R_noise: ArrayLike) -> ScmParameters:
+        """Build from a fitted :class:`ProxyResponse` (P_n, P_stiff) and R_noise (n_p, n_p)."""
+        return cls(_t(proxy.A_n), _t(proxy.Sigma_n), float(proxy.lambda_b), _t(R_noise))
+
+    @property
+    def n_g(self) -> int:
+        return int(self.A_n.shape[0])
+
+    @property
+    def m(self) -> int:
+        return int(self.A_n.shape[1])
+
+    @property
+    def n_p(self) -> int:
+        return int(self.R_noise.shape[0])
+
+    def mode_scales(self) -> Tensor:
+        """λ_τ for τ = 0, 1, 2: (1, 1, λ_b)."""
+        return torch.tensor([1.0, 1.0, self.lambda_b], dtype=DTYPE)
+
+
+# --------------------------------------------------------------------------- factors
+# The factor functions read only ``params.A_n``, ``params.scale_tril_n``,
+# ``params.R_noise`` and ``params.mode_scales()``: any object with these (e.g. one
+# whose λ_b is a tensor carrying a gradient, as cadet_ppl.hmm uses) works.
+
+
+def proxy_response_dist(params: ScmParameters, u: Tensor,
+                        tau: Tensor) -> dist.MultivariateNormal:
+    """P(Δg | u, τ) = N(Δg; λ_τ A_n u, Σ_n): P_n for τ ∈ {0, 1}, P_stiff for τ = 2 (§IV-C).
+
+    ``u`` (..., m); ``tau`` an integer tensor broadcastable with u's batch shape
+    (e.g. the enumerated (3, 1, 1)). Batch shape: broadcast of both; event (n_g,).
+    """
+    lam = params.mode_scales()[tau.long()]
+    mean = lam.unsqueeze(-1) * (u @ params.A_n.T)
+    return dist.MultivariateNormal(mean, scale_tril=params.scale_tril_n)
+
+
+def target_response_dist(params: ScmParameters, dg: Tensor, tau: Tensor, mu_J: Tensor,
+                         var_J: Tensor) -> dist.MultivariateNormal:
+    """P(Δp | Δg, τ): the transmission factor of eqs. (L=0), (L=1), (L=2).
+
+    .. math::
+
+        \\Delta p \\mid \\Delta g, \\tau \\sim \\mathcal N\\big(\\mathbb 1[\\tau=1]\\,
+        \\mu_J\\Delta g,\\ \\mathbb 1[\\tau=1]\\,\\mathrm{diag}(\\Sigma^{GP}_p(\\Delta g))
+        + R_{noise}\\big),\\qquad
+        \\Sigma^{GP}_p(\\Delta g)_{ii} = \\sum_j \\sigma^2_{ij}\\Delta g_j^2
+
+    (independent element-wise GPs, eq. jacobian_gp). ``dg`` (..., n_g); ``mu_J``
+    and ``var_J`` (n_p, n_g) or batched (..., n_p, n_g).
+    """
+    coupled = (tau == 1).to(DTYPE).unsqueeze(-1)
+    mean = coupled * (mu_J @ dg.unsqueeze(-1)).squeeze(-1)
+    gp_var = (var_J @ (dg * dg).unsqueeze(-1)).squeeze(-1)
+    cov = params.R_noise + torch.diag_embed(coupled * gp_var)
+    return dist.MultivariateNormal(mean, covariance_matrix=cov)
+
+
+def observe_step(params: ScmParameters, u: Tensor, tau: Tensor, *, mu_J: Tensor, var_J: Tensor,
+                 dg: Tensor | None = None, dp: Tensor | None = None,
+                 suffix: str = "") -> tuple[Tensor, Tensor]:
+    """The per-step observation block Y = [Δg; Δp] given u and τ (§IV-C decomposition).
+
+    ``L(Y | τ, u) = p(Δp | Δg, τ) · p(Δg | u, τ)``: samples (or observes, when
+    ``dg``/``dp`` are given) the sites ``"dg" + suffix`` and ``"dp" + suffix``.
+    Reusable under ``pyro.markov`` by a multi-cycle model (use a distinct suffix
+    per cycle). Returns (Δg, Δp).
+    """
+    dg = pyro.sample("dg" + suffix, proxy_response_dist(params, u, tau), obs=dg)
+    dp = pyro.sample("dp" + suffix, target_response_dist(params, dg, tau, mu_J, var_J), obs=dp)
+    return dg, dp
+
+
+# --------------------------------------------------------------------------- the model
+
+
+def model(params: ScmParameters, u: Tensor, *, mu_J: Tensor, var_J: Tensor,
+          dg: Tensor | None = None, dp: Tensor | None = None,
+          belief: Tensor | None = None) -> tuple[Tensor, Tensor, Tensor]:
+    """The one-step SCM (§IV) as a Pyro model; returns (τ, Δg, Δp).
+
+    Args:
+        params: per-trial constants (A_n, Σ_n, λ_b, R_noise).
+        u: action / design input (mm), shape (m,), (N, m) or (C, N, m): plates
+            "steps" (dim -1) and "candidates" (dim -2) cover the batch dims.
+        mu_J: (n_p, n_g) GP posterior mean μ_t(g_t) of the adhesion Jacobian, or
+            batched (N, n_p, n_g) / (C, N, n_p, n_g).
+        var_J: element-wise GP posterior variances σ²_ij, same shape as ``mu_J``.
+        dg: observed Δg (mm), shape u.shape[:-1] + (n_g,), or None to sample it.
+        dp: observed Δp (mm), shape u.shape[:-1] + (n_p,), or None to sample it.
+        belief: (3,) mode prior b over (Decoupled, Coupled, Blocked); uniform if None.
+
+    The ``"u"`` site is the intervention point: ``pyro.poutine.do(model,
+    data={"u": du})`` is do(δu) (§V-B). ``"tau"`` is enumerated in parallel by
+    ``poutine.enum`` / ``TraceEnum_ELBO(max_plate_nesting=2)``.
+    """
+    u = _t(u)
+    if u.ndim < 1 or u.ndim > 3 or u.shape[-1] != params.m:
+        raise ValueError(f"u: expected shape (m,), (N, m) or (C, N, m) with m={params.m}, "
+                         f"got {tuple(u.shape)}")
+    b = _t(UNIFORM_BELIEF if belief is None else belief)
+    batch = tuple(u.shape[:-1])
+    with contextlib.ExitStack() as stack:
+        for i, size in enumerate(batch):
+            name = PLATE_NAMES[MAX_PLATE_NESTING - len(batch) + i]
+            stack.enter_context(pyro.plate(name, size, dim=i - len(batch)))
+        # exogenous action: masked out of the joint; the site do(δu) intervenes on
+        with poutine.mask(mask=False):
+            u = pyro.sample("u", dist.Delta(u, event_dim=1), obs=u)
+        tau = pyro.sample("tau", dist.Categorical(probs=b), infer={"enumerate": "parallel"})
+        dg, dp = observe_step(params, u, tau, mu_J=_t(mu_J), var_J=_t(var_J),
+                              dg=None if dg is None else _t(dg),
+                              dp=None if dp is None else _t(dp))
+    return tau, dg, dp
+
+
+def intervene(du: ArrayLike | Tensor, fn: Callable[..., Any] = model) -> Callable[..., Any]:
+    """do(δu): the SCM with the action site replaced by the probe (§V-B).
+
+    ``intervene(du)(params, u_policy, mu_J=..., var_J=...)`` samples Δg, Δp as
+    responses to ``du`` regardless of ``u_policy`` (``pyro.poutine.do``).
+    """
+    return poutine.do(fn, data={"u": _t(du)})
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def _check_obs(params: ScmParameters, u: Any, dg: Any, dp: Any, mu_J: Any,
+               var_J: Any) -> tuple[Any, ...]:
+    u_a = np.asarray(u, dtype=np.float64)
+    if u_a.ndim < 1 or u_a.ndim > 3 or u_a.shape[-1] != params.m:
+        raise ValueError(f"u: expected shape (m,), (N, m) or (C, N, m) with m={params.m}, "
+                         f"got {u_a.shape}")
+    batch = u_a.shape[:-1]
+    out: list[Array | None] = [_check_matrix("u", u_a, u_a.shape, "a finite action array")]
+    for name, x, n in (("dg", dg, params.n_g), ("dp", dp, params.n_p)):
+        if x is not None:
+            dim = "n_g" if name == "dg" else "n_p"
+            out.append(_check_matrix(name, x, batch + (n,), f"u's batch shape + ({dim},)"))
+        else:
+            out.append(None)
+    for name, x in (("mu_J", mu_J), ("var_J", var_J)):
+        a = np.asarray(x, dtype=np.float64)
+        if a.shape[-2:] != (params.n_p, params.n_g) or a.ndim > 2 + len(batch):
+            raise ValueError(f"{name}: expected shape (n_p, n_g)=({params.n_p}, {params.n_g}) "
+                             f"or batch+(n_p, n_g), got {a.shape}")
+        out.append(_check_matrix(name, a, a.shape, "a finite array"))
+    if np.any(np.asarray(out[-1]) < 0):
+        raise ValueError("var_J: expected non-negative element-wise variances")
+    return tuple(None if a is None else _t(a) for a in out)
+
+
+def _enumerated_trace(params: ScmParameters, u: Tensor, dg: Tensor, dp: Tensor, mu_J: Tensor,
+                      var_J: Tensor, belief: Tensor | None) -> Any:
+    enum_model = poutine.enum(model, first_available_dim=-1 - MAX_PLATE_NESTING)
+    tr = poutine.trace(enum_model).get_trace(params, u, mu_J=mu_J, var_J=var_J, dg=dg, dp=dp,
+                                             belief=belief)
+    tr.compute_log_prob()
+    return tr
+
+
+def _to_batch_last(x: Tensor, batch: tuple[int, ...]) -> Tensor:
+    """Enumerated log-probs of shape (3, [C|1], [N|1]) -> batch + (3,)."""
+    full = (N_MODES,) + (1,) * (MAX_PLATE_NESTING - len(batch)) + batch
+    return torch.broadcast_to(x, full).reshape(N_MODES, -1).T.reshape(*batch, N_MODES)
+
+
+def log_likelihoods(params: ScmParameters, u: ArrayLike, dg: ArrayLike, dp: ArrayLike,
+                    mu_J: ArrayLike, var_J: ArrayLike) -> Array:
+    """Per-mode log L(Y | τ=k, u) by Pyro enumeration of τ (eqs. L=0, L=1, L=2).
+
+    Traces the model under ``poutine.enum`` (τ at dim -3) and sums the
+    log-densities of the ``"dg"`` and ``"dp"`` sites per enumerated τ:
+    log L = log p(Δp | Δg, τ) + log p(Δg | u, τ). Returns batch + (3,)
+    (float64 numpy), batch = u.shape[:-1].
+    """
+    u_t, dg_t, dp_t, mu_t, var_t = _check_obs(params, u, dg, dp, mu_J, var_J)
+    if dg_t is None or dp_t is None:
+        raise ValueError("dg, dp: expected observed arrays, got None")
+    tr = _enumerated_trace(params, u_t, dg_t, dp_t, mu_t, var_t, None)
+    ll = tr.nodes["dg"]["log_prob"] + tr.nodes["dp"]["log_prob"]
+    return _to_batch_last(ll, tuple(u_t.shape[:-1])).numpy()
+
+
+def mode_posterior(params: ScmParameters, u: ArrayLike, dg: ArrayLike, dp: ArrayLike,
+                   mu_J: ArrayLike, var_J: ArrayLike,
+                   belief: ArrayLike = UNIFORM_BELIEF) -> Array:
+    """Posterior P(τ | Y, do(u)) of each batch element by exact enumeration (eq. bayes).
+
+    b'(k) ∝ L(Y | τ=k, u) b(k), normalised with log-sum-exp over the enumerated
+    τ dimension of the traced log-joint. Returns batch + (3,) probabilities.
+    """
+    b = np.asarray(belief, dtype=np.float64)
+    if b.shape != (N_MODES,) or not np.all(np.isfinite(b)) or np.any(b < 0) or b.sum() <= 0:
+        raise ValueError(f"belief: expected 3 non-negative finite probabilities, got {b!r}")
+    u_t, dg_t, dp_t, mu_t, var_t = _check_obs(params, u, dg, dp, mu_J, var_J)
+    if dg_t is None or dp_t is None:
+        raise ValueError("dg, dp: expected observed arrays, got None")
+    tr = _enumerated_trace(params, u_t, dg_t, dp_t, mu_t, var_t, _t(b / b.sum()))
+    joint = tr.nodes["tau"]["log_prob"] + tr.nodes["dg"]["log_prob"] + tr.nodes["dp"]["log_prob"]
+    joint = joint - torch.logsumexp(joint, dim=0, keepdim=True)
+    return _to_batch_last(joint.exp(), tuple(u_t.shape[:-1])).numpy()
+
+
+@dataclass(frozen=True)
+class SampledObservations:
+    """Synthetic data drawn from the SCM.
+
+    Attributes:
+        u: batch + (m,) actions (mm).
+        tau: batch integer modes (0 Decoupled, 1 Coupled, 2 Blocked).
+        dg: batch + (n_g,) proxy responses Δg (mm).
+        dp: batch + (n_p,) target responses Δp (mm).
+    """
+
+    u: Array
+    tau: NDArray[np.int64]
+    dg: Array
+    dp: Array
+
+
+def _seed_from(seed: int | np.random.Generator | torch.Generator) -> int:
+    if isinstance(seed, np.random.Generator):
+        return int(seed.integers(0, 2**62))
+    if isinstance(seed, torch.Generator):
+        return int(torch.randint(0, 2**62, (1,), generator=seed).item())
+    if isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
+        return int(seed)
+    raise ValueError(f"seed: expected an int, numpy Generator or torch Generator, got {seed!r}")
+
+
+def sample_observations(params: ScmParameters, u: ArrayLike, mu_J: ArrayLike, var_J: ArrayLike,
+                        *, seed: int | np.random.Generator | torch.Generator,
+                        mode: int | ArrayLike | None = None,
+                        belief: ArrayLike = UNIFORM_BELIEF) -> SampledObservations:
+    """Draw (τ, Δg, Δp) from the SCM for the actions ``u`` (the generative use of §IV).
+
+    Args:
+        params: SCM constants (the *true* ones when generating test data).
+        u: (m,), (N, m) or (C, N, m) actions; each batch element gets its own τ.
+        mu_J, var_J: the coupled mode's Jacobian mean / element variances (n_p, n_g).
+        seed: an int, or a numpy / torch Generator from which one int is drawn.
+            Sampling runs under ``torch.random.fork_rng`` seeded with it, so the
+            same seed gives the same data bit for bit and the global torch RNG
+            is left untouched.
+        mode: fix τ (int, or an integer array of the batch shape) with
+            ``poutine.condition``; None samples τ from ``belief``.
+        belief: (3,) prior over modes when ``mode`` is None.
+    """
+    u_t, _, _, mu_t, var_t = _check_obs(params, u, None, None, mu_J, var_J)
+    batch = tuple(u_t.shape[:-1])
+    fn: Callable[..., Any] = model
+    if mode is not None:
+        tau = np.broadcast_to(np.asarray(mode), batch)
+        if not np.issubdtype(tau.dtype, np.integer) or np.any((tau < 0) | (tau >= N_MODES)):
+            raise ValueError(f"mode: expected an integer in {{0, 1, 2}} (or an array of them "
+                             f"with shape {batch}), got {mode!r}")
+        fn = poutine.condition(model, data={"tau": torch.as_tensor(np.array(tau))})
+    b = np.asarray(belief, dtype=np.float64)
+    if b.shape != (N_MODES,) or np.any(b < 0) or not np.isfinite(b.sum()) or b.sum() <= 0:
+        raise ValueError(f"belief: expected 3 non-negative probabilities, got {b!r}")
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(_seed_from(seed))
+        tau_s, dg, dp = fn(params, u_t, mu_J=mu_t, var_J=var_t, belief=_t(b / b.sum()))
+    return SampledObservations(u=u_t.numpy().copy(), tau=tau_s.long().numpy().reshape(batch),
+                               dg=dg.detach().numpy().copy(), dp=dp.detach().numpy().copy())

@@ -1,0 +1,243 @@
+"""The safety layer against an in-memory backend with a manual clock (exact answers)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from cadet_ppl.dvrk.backend import CartesianPose, OperatingState, make_pose, orthonormalize
+from cadet_ppl.dvrk.config import SafetyConfig
+from cadet_ppl.dvrk.safety import HandEye, SafetyLayer
+
+CFG = SafetyConfig(max_increment_m=0.005, workspace_min_m=(-0.05, -0.05, -0.15),
+                   workspace_max_m=(0.05, 0.05, -0.05), stale_after_periods=5.0,
+                   max_tracking_error_m=0.01)
+
+
+class Clock:
+    def __init__(self) -> None:
+        self.t = 100.0
+
+    def __call__(self) -> float:
+        return self.t
+
+    def sleep(self, dt: float) -> None:
+        self.t += dt
+
+
+class StubBackend:
+    """A CrtkBackend whose readings the test sets; servo_cp echoes into the setpoint."""
+
+    arm = "PSM1"
+
+    def __init__(self, clock: Clock, pose: np.ndarray | None = None) -> None:
+        self.clock = clock
+        self.pose = make_pose(np.eye(3), (0.0, 0.0, -0.1)) if pose is None else pose
+        self.measured = self.pose.copy()
+        self.state = OperatingState("ENABLED", True, False, 0.0)
+        self.sent: list[np.ndarray] = []
+        self.holds = 0
+        self.error: tuple[str, float] | None = None
+        self.fresh = True
+        self.echo = True
+        self.ts = 0.0
+
+    def _cp(self, pose: np.ndarray) -> CartesianPose:
+        self.ts += 0.001
+        age = 0.0 if self.fresh else 1.0
+        return CartesianPose(pose.copy(), self.ts, True, self.clock() - age)
+
+    def measured_cp(self) -> CartesianPose:
+        return self._cp(self.measured)
+
+    def setpoint_cp(self) -> CartesianPose:
+        return self._cp(self.pose)
+
+    def operating_state(self) -> OperatingState:
+        return self.state
+
+    def last_error(self) -> tuple[str, float] | None:
+        return self.error
+
+    def servo_cp(self, pose: np.ndarray) -> bool:
+        self.sent.append(pose.copy())
+        if self.echo:
+            self.pose = pose.copy()
+            self.measured = pose.copy()
+        return True
+
+    def move_cp(self, pose: np.ndarray) -> bool:
+        return True
+
+    def hold(self) -> bool:
+        self.holds += 1
+        return True
+
+    def enable(self) -> bool:
+        return True
+
+    def home(self) -> bool:
+        return True
+
+    def close(self) -> None:
+        pass
+
+
+def _layer(hand_eye: np.ndarray | None = None, pose: np.ndarray | None = None
+           ) -> tuple[SafetyLayer, StubBackend, Clock]:
+    clock = Clock()
+    backend = StubBackend(clock, pose)
+    layer = SafetyLayer(backend, CFG, HandEye(np.eye(4) if hand_eye is None else hand_eye),
+                        streamer_rate_hz=100.0, clock=clock, sleep=clock.sleep)
+    return layer, backend, clock
+
+
+def test_increment_is_spread_over_the_period_at_the_streamer_rate() -> None:
+    layer, backend, clock = _layer()
+    t0 = clock.t
+    report = layer.step_camera(np.array([0.002, -0.001, 0.0]), duration_s=0.1)
+    assert report.sent == 10 and report.fault is None and not report.clamped
+    steps = np.diff([np.r_[0.0, 0.0, -0.1]] + [g[:3, 3] for g in backend.sent], axis=0)
+    assert np.allclose(steps, [0.0002, -0.0001, 0.0])
+    assert clock.t - t0 == pytest.approx(0.1)
+
+
+def test_increment_is_clamped_to_max_increment() -> None:
+    layer, backend, _ = _layer()
+    report = layer.step_camera(np.array([0.03, 0.04, 0.0]), duration_s=0.05)
+    assert report.clamped
+    assert np.allclose(backend.sent[-1][:3, 3] - [0, 0, -0.1], [0.003, 0.004, 0.0])
+
+
+def test_target_is_kept_inside_the_workspace() -> None:
+    layer, backend, _ = _layer(pose=make_pose(np.eye(3), (0.049, 0.0, -0.1)))
+    report = layer.step_camera(np.array([0.004, 0.0, 0.0]), duration_s=0.02)
+    assert report.clipped
+    assert backend.sent[-1][0, 3] == pytest.approx(0.05)
+
+
+def test_setpoint_outside_workspace_holds_without_moving() -> None:
+    layer, backend, _ = _layer(pose=make_pose(np.eye(3), (0.2, 0.0, -0.1)))
+    report = layer.step_camera(np.array([-0.001, 0.0, 0.0]), duration_s=0.02)
+    assert report.fault == "setpoint outside workspace" and backend.sent == [] and backend.holds == 1
+
+
+@pytest.mark.parametrize("setup, reason", [
+    (lambda b: setattr(b, "state", OperatingState("DISABLED", True, False, 0.0)), "arm DISABLED"),
+    (lambda b: setattr(b, "state", OperatingState("ENABLED", False, False, 0.0)), "not homed"),
+    (lambda b: setattr(b, "state", OperatingState("ENABLED", True, True, 0.0)), "busy"),
+    (lambda b: setattr(b, "fresh", False), "stale"),
+    (lambda b: setattr(b, "measured", make_pose(np.eye(3), (0.0, 0.02, -0.1))), "tracking error"),
+])
+def test_every_unsafe_condition_holds_and_reports_its_reason(setup: Any, reason: str) -> None:
+    layer, backend, _ = _layer()
+    setup(backend)
+    report = layer.step_camera(np.array([0.001, 0.0, 0.0]), duration_s=0.02)
+    assert reason in report.fault and backend.sent == [] and backend.holds == 1
+    assert layer.holding == report.fault and reason in layer.last_fault()
+
+
+def test_fault_reason_includes_the_robot_error_message() -> None:
+    layer, backend, _ = _layer()
+    backend.state = OperatingState("FAULT", True, False, 0.0)
+    backend.error = ("PSM1: joint 3 encoder/potentiometer mismatch", 0.0)
+    report = layer.step_camera(np.zeros(3), duration_s=0.02)
+    assert report.fault == "arm FAULT: PSM1: joint 3 encoder/potentiometer mismatch"
+
+
+def test_fault_in_the_middle_of_a_cycle_stops_the_remaining_substeps() -> None:
+    layer, backend, clock = _layer()
+    original = backend.servo_cp
+
+    def servo(pose: np.ndarray) -> bool:
+        if len(backend.sent) == 3:
+            backend.state = OperatingState("FAULT", True, False, clock())
+        return original(pose)
+
+    backend.servo_cp = servo  # type: ignore[method-assign]
+    report = layer.step_camera(np.array([0.004, 0.0, 0.0]), duration_s=0.1)
+    assert report.sent == 4 and "FAULT" in report.fault and backend.holds == 1
+
+
+def test_frozen_device_timestamp_is_stale() -> None:
+    layer, backend, clock = _layer()
+    assert layer.check() is None
+    backend._cp = lambda pose: CartesianPose(pose.copy(), 1.0, True, clock())  # type: ignore
+    layer.check()
+    clock.t += 0.2
+    assert layer.check() == "measured_cp timestamp not advancing"
+
+
+def test_non_finite_command_holds() -> None:
+    layer, backend, _ = _layer()
+    report = layer.step_camera(np.array([np.nan, 0.0, 0.0]), duration_s=0.02)
+    assert report.fault and "non-finite" in report.fault and backend.sent == []
+
+
+def test_hand_eye_maps_camera_increments_to_the_base_frame() -> None:
+    t = np.eye(4)
+    t[:3, :3] = [[0, -1, 0], [1, 0, 0], [0, 0, 1]]  # camera x = base y
+    t[:3, 3] = [0.01, 0.02, 0.03]
+    layer, backend, _ = _layer(hand_eye=t)
+    layer.step_camera(np.array([0.002, 0.0, 0.0]), duration_s=0.01)
+    assert np.allclose(backend.sent[-1][:3, 3], [0.0, 0.002, -0.1])
+    he = HandEye(t)
+    assert np.allclose(he.points_to_base(np.array([[0.001, 0.0, 0.0]])), [[0.01, 0.021, 0.03]])
+    assert np.allclose(he.increment_to_camera(he.increment_to_base([1.0, 2.0, 3.0])), [1, 2, 3])
+
+
+def test_goal_rotations_are_re_orthonormalised_setpoint_rotation() -> None:
+    rng = np.random.default_rng(0)
+    r = orthonormalize(rng.normal(size=(3, 3)))
+    noisy = make_pose(r + 1e-4 * rng.normal(size=(3, 3)), (0.0, 0.0, -0.1))
+    layer, backend, _ = _layer(pose=noisy)
+    layer.step_camera(np.array([0.001, 0.0, 0.0]), duration_s=0.03)
+    for goal in backend.sent:
+        g = goal[:3, :3]
+        assert np.allclose(g.T @ g, np.eye(3), atol=1e-12) and np.linalg.det(g) > 0
+        assert np.allclose(g, r, atol=1e-3)
+
+
+def test_increments_accumulate_on_the_last_goal_when_the_setpoint_echo_lags() -> None:
+    layer, backend, _ = _layer()
+    backend.echo = False  # setpoint_cp lags (latency): it still shows the start pose
+    for _ in range(3):
+        layer.step_camera(np.array([0.001, 0.0, 0.0]), duration_s=0.02)
+    xs = [g[0, 3] for g in backend.sent]
+    assert np.all(np.diff(xs) > 0) and xs[-1] == pytest.approx(0.003)
+
+
+def test_after_a_hold_commands_resync_from_the_robot_setpoint() -> None:
+    layer, backend, _ = _layer()
+    layer.step_camera(np.array([0.002, 0.0, 0.0]), duration_s=0.01)
+    layer.hold("operator")
+    backend.pose = make_pose(np.eye(3), (0.001, 0.0, -0.1))  # the robot held here
+    backend.measured = backend.pose.copy()
+    layer.step_camera(np.array([0.001, 0.0, 0.0]), duration_s=0.01)
+    assert backend.sent[-1][0, 3] == pytest.approx(0.002) and layer.holding is None
+
+
+@settings(max_examples=300, deadline=None, database=None)
+@given(commands=st.lists(st.tuples(*[st.floats(-0.05, 0.05)] * 3), min_size=1, max_size=8),
+       start=st.tuples(st.floats(-0.05, 0.05), st.floats(-0.05, 0.05), st.floats(-0.15, -0.05)),
+       yaw=st.floats(-np.pi, np.pi))
+def test_property_goals_never_leave_the_box_or_exceed_the_increment(
+        commands: list[tuple[float, float, float]], start: tuple[float, float, float],
+        yaw: float) -> None:
+    he = np.eye(4)
+    he[:2, :2] = [[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]]
+    layer, backend, _ = _layer(hand_eye=he, pose=make_pose(np.eye(3), start))
+    prev = np.array(start)
+    for c in commands:
+        layer.step_camera(np.array(c), duration_s=0.03)
+        cycle_start = prev
+        for goal in backend.sent[len(backend.sent) - 3:]:
+            t = goal[:3, 3]
+            assert np.all(t >= np.array(CFG.workspace_min_m) - 1e-12)
+            assert np.all(t <= np.array(CFG.workspace_max_m) + 1e-12)
+            assert np.linalg.norm(t - cycle_start) <= CFG.max_increment_m + 1e-12
+            prev = t
