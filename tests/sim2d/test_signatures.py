@@ -75,7 +75,7 @@ def test_blocked_signature(seed: int) -> None:
         if info["engaged"]:
             break
     assert info["engaged"] and info["mode"] == "blocked"
-    assert info["shape_error_mm"] > 8.0  # stopped well short of p_d
+    assert info["shape_error_mm"] > 6.0  # stopped short of p_d (beyond ε_p = 5 mm)
     # a probe pushing further in
     u = 4.0 * goal / np.linalg.norm(goal)
     g0 = info["proxy_features_true"]

@@ -1,0 +1,306 @@
+"""The Gymnasium env and the controller's :class:`~cadet_ppl.plant.Plant`.
+
+:class:`IndirectManipulationEnv` is both: ``reset``/``step`` with a Dict
+observation for Gymnasium users, ``reset_plant``/``apply`` returning
+:class:`~cadet_ppl.plant.Observation` for the CADeT controller. ``info``
+carries the ground truth that only experiments may read.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from numpy.typing import NDArray
+
+from cadet_ppl.plant import Observation
+from sim2d.render import render_snapshot
+from sim2d.scenario import Scenario, load_scenario
+from sim2d.scene import Scene
+from sim2d.trial import MODES, TrialSetup, sample_trial
+
+OBS_LIMIT_MM = 1000.0
+"""Bound of the observation boxes (mm): far outside any reachable position."""
+
+EPS_DTR_MM = 1e-6
+"""ε_DTR (mm) of the DTR's denominator (§VII)."""
+
+
+def deformation_transmission_ratio(
+    dg: NDArray[np.float64], dp: NDArray[np.float64], eps: float = EPS_DTR_MM
+) -> float:
+    """DTR α_t of §VII: mean target over mean proxy feature displacement.
+
+    .. math:: α_t = \\frac{\\frac1{N_p}\\sum_i ‖Δp_{i,t}‖}{\\frac1{N_g}\\sum_j ‖Δg_{j,t}‖ + ε}
+
+    ``dg`` (N_g, 2) or flattened, ``dp`` (N_p, 2) or flattened, in mm.
+    """
+    dg = np.asarray(dg, dtype=np.float64).reshape(-1, 2)
+    dp = np.asarray(dp, dtype=np.float64).reshape(-1, 2)
+    return float(np.linalg.norm(dp, axis=1).mean() / (np.linalg.norm(dg, axis=1).mean() + eps))
+
+
+def shape_error(p: NDArray[np.float64], p_d: NDArray[np.float64]) -> float:
+    """e_t (mm): mean Euclidean distance between target features and p_d (§VI)."""
+    d = np.asarray(p, dtype=np.float64).reshape(-1, 2) - np.asarray(p_d).reshape(-1, 2)
+    return float(np.linalg.norm(d, axis=1).mean())
+
+
+class IndirectManipulationEnv(gym.Env):
+    """A grasper moves the proxy; the target follows through adhesion (or not).
+
+    Observation ``Dict(proxy=Box((N_g, 2)), target=Box((N_p, 2)))`` (mm, with
+    tracking noise); action ``Box(-u_max, u_max, (2,))``: the grasper's
+    displacement this cycle (mm; the grasper stays within ±workspace of its
+    start); reward ``-e_t`` on the noise-free features. ``info``: ``mode``
+    ("decoupled" / "coupled" / "blocked": blocked while the target engages an
+    obstacle with adhesion intact), ``dtr`` (this cycle's α_t on noise-free
+    features), ``engaged``, ``contact_force``, ``obstacle_gap_mm``,
+    ``adhesion_intact``, ``time_s``, ``shape_error_mm``, ``grasp_offset_mm``,
+    ``proxy_features_true`` and ``target_features_true`` (flattened, mm).
+
+    Args:
+        scenario: a :class:`Scenario`, a packaged name or a TOML path.
+        mode: "decoupled" (no adhesion), "coupled" or "blocked" (obstacle on
+            the target's path to p_d).
+        seed: trial seed used until ``reset`` is given another.
+        reachable: False adds an unreachable shape offset to p_d.
+        render_mode: None or "rgb_array".
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+    action_dim: int = 2
+
+    def __init__(
+        self,
+        scenario: Scenario | str | Path = "pancreas",
+        mode: str = "coupled",
+        seed: int = 0,
+        reachable: bool = True,
+        render_mode: str | None = None,
+    ) -> None:
+        self.scenario = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+        if mode not in MODES:
+            raise ValueError(f"mode: expected one of {MODES}, got {mode!r}")
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode: expected None or 'rgb_array', got {render_mode!r}")
+        self.mode = mode
+        self.reachable = bool(reachable)
+        self.render_mode = render_mode
+        sc = self.scenario
+        self.u_max_mm = float(sc.grasper.u_max_mm)
+        self.control_period_s = float(sc.simulation.control_period_s)
+        n_g, n_p = len(sc.features.proxy_nodes), len(sc.features.target_nodes)
+        self.observation_space = spaces.Dict(
+            {
+                "proxy": spaces.Box(-OBS_LIMIT_MM, OBS_LIMIT_MM, (n_g, 2), np.float64),
+                "target": spaces.Box(-OBS_LIMIT_MM, OBS_LIMIT_MM, (n_p, 2), np.float64),
+            }
+        )
+        self.action_space = spaces.Box(-self.u_max_mm, self.u_max_mm, (2,), np.float64)
+        self._seed = int(seed)
+        self._start(self._seed)
+
+    # ---- trial lifecycle ---------------------------------------------------
+    def _start(self, seed: int) -> None:
+        self.setup: TrialSetup = sample_trial(self.scenario, self.mode, seed, self.reachable)
+        self.scene = Scene(self.setup)
+        self._noise_rng = np.random.default_rng([int(seed), 7])
+        self._g, self._p = self._true_features()
+        self._dtr = 0.0
+
+    def _true_features(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        x = self.scene.positions
+        return x[self.setup.proxy_features].copy(), x[self.setup.target_features].copy()
+
+    def _observe(self) -> dict[str, NDArray[np.float64]]:
+        s = self.setup.noise_std_mm
+        g = self._g + s * self._noise_rng.standard_normal(self._g.shape)
+        p = self._p + s * self._noise_rng.standard_normal(self._p.shape)
+        return {"proxy": g, "target": p}
+
+    def _info(self) -> dict[str, Any]:
+        sc = self.scene
+        intact = int((~sc.adhesion_broken).sum())
+        engaged = sc.engaged
+        mode = "blocked" if engaged and intact else ("coupled" if intact else "decoupled")
+        return {
+            "mode": mode,
+            "dtr": self._dtr,
+            "engaged": bool(engaged),
+            "contact_force": float(sc.contact_force),
+            "obstacle_gap_mm": sc.obstacle_gap(),
+            "adhesion_intact": intact,
+            "time_s": float(sc.time_s),
+            "shape_error_mm": shape_error(self._p, self.setup.desired_target),
+            "grasp_offset_mm": sc.grasp_offset.copy(),
+            "proxy_features_true": self._g.ravel().copy(),
+            "target_features_true": self._p.ravel().copy(),
+        }
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, NDArray[np.float64]], dict[str, Any]]:
+        """Start a trial. ``seed`` picks it (None: the next seed from the env's RNG);
+        ``options`` may set ``mode`` and ``reachable`` for this and later trials."""
+        super().reset(seed=seed)
+        options = dict(options or {})
+        mode = options.pop("mode", self.mode)
+        reachable = options.pop("reachable", self.reachable)
+        if options:
+            raise ValueError(f"reset options: unknown {sorted(options)}")
+        if mode not in MODES:
+            raise ValueError(f"mode: expected one of {MODES}, got {mode!r}")
+        self.mode, self.reachable = mode, bool(reachable)
+        if seed is None:
+            seed = int(self.np_random.integers(2**31 - 1))
+        self._seed = int(seed)
+        self._start(self._seed)
+        info = self._info()
+        info["trial"] = self.trial_summary()
+        return self._observe(), info
+
+    def step(
+        self, action: NDArray[np.float64]
+    ) -> tuple[dict[str, NDArray[np.float64]], float, bool, bool, dict[str, Any]]:
+        """One control cycle with grasper command ``action`` (2,) mm."""
+        u = np.asarray(action, dtype=np.float64).reshape(2)
+        if not np.all(np.isfinite(u)):
+            raise ValueError(f"action: must be finite, got {u}")
+        u = np.clip(u, -self.u_max_mm, self.u_max_mm)
+        w = self.scenario.grasper.workspace_mm
+        off = self.scene.grasp_offset
+        u = np.clip(off + u, -w, w) - off
+        g0, p0 = self._g, self._p
+        self.scene.step_cycle(u)
+        self._g, self._p = self._true_features()
+        self._dtr = deformation_transmission_ratio(self._g - g0, self._p - p0)
+        info = self._info()
+        info["applied_u_mm"] = u
+        return self._observe(), -info["shape_error_mm"], False, False, info
+
+    # ---- Plant protocol -----------------------------------------------------
+    @property
+    def desired_target(self) -> NDArray[np.float64]:
+        """p_d, shape (n_p,) mm: the task (not ground truth)."""
+        return self.setup.desired_target.copy()
+
+    def _observation(self, obs: dict[str, NDArray[np.float64]]) -> Observation:
+        return Observation(
+            proxy_features=obs["proxy"].ravel(),
+            target_features=obs["target"].ravel(),
+            time_s=float(self.scene.time_s),
+            grasp_offset_mm=self.scene.grasp_offset.copy(),
+        )
+
+    def reset_plant(self, seed: int) -> tuple[Observation, dict[str, Any]]:
+        """Plant protocol: start trial ``seed``; the first observation and info."""
+        obs, info = self.reset(seed=seed)
+        return self._observation(obs), info
+
+    def apply(self, u: NDArray[np.float64]) -> tuple[Observation, dict[str, Any]]:
+        """Plant protocol: apply incremental command ``u`` (2,) mm for one cycle."""
+        obs, _, _, _, info = self.step(u)
+        return self._observation(obs), info
+
+    # ---- drawing ------------------------------------------------------------
+    def scene_snapshot(self) -> dict[str, Any]:
+        """Plain numpy arrays for a viewer (cheap: no copies of the space).
+
+        Keys (the layout ``viz.scene_adapter`` reads): ``proxy_nodes`` (N_proxy, 2),
+        ``target_nodes`` (N_target, 2), ``proxy_springs``/``target_springs`` (E, 2)
+        index pairs into those; ``adhesion``: {``endpoints`` (A, 2, 2), ``pairs``
+        (A, 2) proxy/target node indices, ``stretch`` (A,) current over rest
+        length, ``load`` (A,) extension over the break limit, ``broken`` (A,)};
+        ``obstacles``: list of {``type``: "segment", ``points`` (2, 2),
+        ``radius_mm``}; ``grasper_position`` (2,), ``grasp_offset_mm`` (2,),
+        ``grasped_nodes`` (proxy indices); ``proxy_feature_indices``/
+        ``target_feature_indices`` and noise-free ``proxy_features``/
+        ``target_features`` (n, 2); ``desired_target`` (N_p, 2);
+        ``node_radius_mm``, ``engaged``, ``mode``, ``time_s``, ``scenario``.
+        """
+        snap = self.scene.snapshot()
+        intact = int((~self.scene.adhesion_broken).sum())
+        snap["mode"] = (
+            "blocked" if snap["engaged"] and intact else "coupled" if intact else "decoupled"
+        )
+        snap["scenario"] = self.scenario.name
+        return snap
+
+    def render(self) -> NDArray[np.uint8] | None:
+        """RGB array (H, W, 3) of the scene when ``render_mode="rgb_array"``."""
+        if self.render_mode is None:
+            return None
+        return render_snapshot(self.scene_snapshot(), bounds=self._bounds())
+
+    def _bounds(self) -> tuple[float, float, float, float]:
+        r = self.setup.rest
+        m = self.scenario.grasper.workspace_mm * 0.6
+        return (
+            float(r[:, 0].min() - 10),
+            float(r[:, 1].min() - m / 2),
+            float(r[:, 0].max() + m),
+            float(r[:, 1].max() + m / 2),
+        )
+
+    def trial_summary(self) -> dict[str, Any]:
+        """The trial's randomised values (JSON-friendly) for logs."""
+        st = self.setup
+        return {
+            "scenario": self.scenario.name,
+            "mode": st.mode,
+            "seed": st.seed,
+            "reachable": self.reachable,
+            "n_adhesion": int(len(st.adhesion)),
+            "adhesion_k": st.adhesion_k,
+            "grasp_nodes": st.grasp.tolist(),
+            "noise_std_mm": st.noise_std_mm,
+            "obstacle": None if st.obstacle is None else st.obstacle.tolist(),
+            "obstacle_time_s": st.obstacle_time_s if math.isfinite(st.obstacle_time_s) else None,
+            "desired_grasp_offset_mm": st.desired_grasp_offset_mm.tolist(),
+            "substeps": st.substeps,
+            "dt_s": st.dt_s,
+        }
+
+
+_ENV_OPTIONS = {
+    "adhesion_density": lambda v: {"randomization.adhesion_density": (v, v)},
+    "noise_std_mm": lambda v: {"features.noise_std_mm": (v, v)},
+    "adhesion_failure_time_s": lambda v: {"events.adhesion_failure_time_s": v},
+    "obstacle_appear_time_s": lambda v: {"events.obstacle_appear_time_s": v},
+}
+
+
+def make_env(
+    scenario: Scenario | str | Path = "pancreas",
+    mode: str = "coupled",
+    seed: int = 0,
+    **overrides: Any,
+) -> IndirectManipulationEnv:
+    """An env reset to trial ``seed``.
+
+    ``overrides``: ``reachable``, ``render_mode``; shortcuts ``adhesion_density``
+    (fraction of adhesion springs kept), ``noise_std_mm``,
+    ``adhesion_failure_time_s``, ``obstacle_appear_time_s``; or any scenario
+    field as ``section__field`` (e.g. ``adhesion__stiffness=2000``).
+    Unknown names raise ``ValueError``.
+    """
+    sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+    env_kw = {k: overrides.pop(k) for k in ("reachable", "render_mode") if k in overrides}
+    fields: dict[str, Any] = {}
+    for key, value in overrides.items():
+        if key in _ENV_OPTIONS:
+            fields.update(_ENV_OPTIONS[key](value))
+        elif "__" in key:
+            fields[key] = value
+        else:
+            raise ValueError(f"make_env: unknown option {key!r}")
+    if fields:
+        sc = sc.with_overrides(fields)
+    env = IndirectManipulationEnv(sc, mode=mode, seed=seed, **env_kw)
+    env.reset(seed=seed)
+    return env

@@ -1,0 +1,454 @@
+"""Scenarios: every parameter of a sim2d scene, as frozen dataclasses and TOML.
+
+Units: millimetres, seconds, sim mass units (``m``); stiffness in m/s²
+(force per mm), forces in m·mm/s². A range ``(lo, hi)`` is sampled
+uniformly per trial from the trial seed (:mod:`sim2d.trial`); ``lo == hi``
+fixes the value. Grid nodes are named ``(col, row)`` (row 0 is the lowest y).
+
+``load_scenario("pancreas")`` reads the packaged ``sim2d/scenarios/*.toml``;
+``load_scenario(path)`` any TOML file. Unknown fields, wrong types and
+non-physical values raise ``ValueError`` naming the field.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import tomli_w
+
+Range = tuple[float, float]
+Node = tuple[int, int]
+
+SCENARIO_DIR = Path(__file__).parent / "scenarios"
+
+
+def _check_range(name: str, r: Range, lo: float = -math.inf, hi: float = math.inf) -> None:
+    if len(r) != 2 or r[0] > r[1]:
+        raise ValueError(f"{name}: expected a range [lo, hi] with lo <= hi, got {list(r)}")
+    if r[0] < lo or r[1] > hi:
+        raise ValueError(f"{name}: range {list(r)} outside [{lo}, {hi}]")
+
+
+def _positive(name: str, value: float, allow_zero: bool = False) -> None:
+    if not math.isfinite(value) or value < 0 or (value == 0 and not allow_zero):
+        raise ValueError(f"{name}: must be {'>= 0' if allow_zero else '> 0'}, got {value}")
+
+
+@dataclass(frozen=True)
+class OrganConfig:
+    """A soft organ as a grid of nodes joined by zero-length offset springs."""
+
+    name: str = "organ"
+    """Anatomical name, for display."""
+    cols: int = 6
+    """Number of grid columns (x)."""
+    rows: int = 4
+    """Number of grid rows (y)."""
+    spacing_mm: float = 12.0
+    """Distance between neighbouring nodes at rest (mm)."""
+    origin_mm: tuple[float, float] = (0.0, 0.0)
+    """Rest position of node (0, 0) (mm)."""
+    stiffness: float = 600.0
+    """Stiffness of each structural spring between neighbours (m/s²)."""
+    anchor_stiffness: float = 2.0
+    """Stiffness of the zero-length spring tying each node to its rest position
+    in the body (surrounding tissue) (m/s²)."""
+    border_columns: tuple[int, ...] = ()
+    """Columns tied to the body more firmly (e.g. the stomach's fixed side)."""
+    border_anchor_stiffness: float = 0.0
+    """Anchor stiffness of the nodes in ``border_columns`` (m/s²)."""
+    mass_scale: float = 1.0
+    """Factor on this organ's node masses (``simulation.node_mass``, stiffness-scaled).
+    Masses change only the transient, never the settled response: a lighter
+    target settles faster after it is stopped by the obstacle."""
+
+    def __post_init__(self) -> None:
+        if self.cols < 2 or self.rows < 1:
+            raise ValueError(f"{self.name}.cols/rows: need cols >= 2 and rows >= 1")
+        _positive(f"{self.name}.spacing_mm", self.spacing_mm)
+        _positive(f"{self.name}.stiffness", self.stiffness)
+        _positive(f"{self.name}.anchor_stiffness", self.anchor_stiffness, allow_zero=True)
+        _positive(f"{self.name}.border_anchor_stiffness", self.border_anchor_stiffness, True)
+        _positive(f"{self.name}.mass_scale", self.mass_scale)
+        for c in self.border_columns:
+            if not 0 <= c < self.cols:
+                raise ValueError(f"{self.name}.border_columns: column {c} outside the grid")
+
+    def check_node(self, field_name: str, node: Node) -> None:
+        """Raise ``ValueError`` naming ``field_name`` if ``node`` is not in the grid."""
+        if len(node) != 2 or not (0 <= node[0] < self.cols and 0 <= node[1] < self.rows):
+            raise ValueError(
+                f"{field_name}: node {list(node)} outside the "
+                f"{self.cols}x{self.rows} {self.name} grid"
+            )
+
+
+@dataclass(frozen=True)
+class AdhesionConfig:
+    """Adhesion: zero-length springs from proxy nodes to target nodes."""
+
+    pairs: tuple[tuple[Node, Node], ...] = ()
+    """Candidate adhesion springs, each ``[[proxy col, row], [target col, row]]``."""
+    stiffness: float = 1500.0
+    """Nominal stiffness of one adhesion spring (m/s²); scaled per trial by
+    ``randomization.adhesion_stiffness_scale``."""
+    break_extension_mm: float = 40.0
+    """An adhesion spring breaks (adhesion failure) when its endpoints are
+    displaced from their rest offset by more than this (mm)."""
+
+    def __post_init__(self) -> None:
+        _positive("adhesion.stiffness", self.stiffness)
+        _positive("adhesion.break_extension_mm", self.break_extension_mm)
+
+
+@dataclass(frozen=True)
+class GrasperConfig:
+    """The grasper: a kinematic tool holding a few proxy nodes."""
+
+    candidates: tuple[tuple[Node, ...], ...] = (((5, 3), (5, 2)),)
+    """Grasp points to choose from per trial, each a group of proxy nodes held."""
+    u_max_mm: float = 5.0
+    """Largest accepted command per control cycle, per axis (mm); larger is clipped."""
+    workspace_mm: float = 40.0
+    """The grasper is kept within ±this of its start, per axis (mm)."""
+    ramp_fraction: float = 0.3
+    """Fraction of the control cycle over which a command is executed (smoothstep
+    ramp); the grasper then holds so the tissue settles before the measurement."""
+
+    def __post_init__(self) -> None:
+        if not self.candidates or any(len(g) == 0 for g in self.candidates):
+            raise ValueError("grasper.candidates: need at least one non-empty node group")
+        _positive("grasper.u_max_mm", self.u_max_mm)
+        _positive("grasper.workspace_mm", self.workspace_mm)
+        if not 0 < self.ramp_fraction <= 1:
+            raise ValueError(f"grasper.ramp_fraction: must be in (0, 1], got {self.ramp_fraction}")
+
+
+@dataclass(frozen=True)
+class FeatureConfig:
+    """Tracked feature points g (proxy) and p (target)."""
+
+    proxy_nodes: tuple[Node, ...] = ()
+    """Proxy nodes tracked as g (n_g = 2 × count)."""
+    target_nodes: tuple[Node, ...] = ()
+    """Target nodes tracked as p (n_p = 2 × count)."""
+    noise_std_mm: Range = (0.05, 0.15)
+    """Range of the Gaussian tracking-noise standard deviation per coordinate (mm)."""
+
+    def __post_init__(self) -> None:
+        if not self.proxy_nodes:
+            raise ValueError("features.proxy_nodes: need at least one node")
+        if not self.target_nodes:
+            raise ValueError("features.target_nodes: need at least one node")
+        _check_range("features.noise_std_mm", self.noise_std_mm, lo=0.0)
+
+
+@dataclass(frozen=True)
+class ObstacleConfig:
+    """The rigid obstacle of Blocked trials (a static segment)."""
+
+    gap_mm: Range = (9.0, 12.0)
+    """Distance along the expected path of the adhesion-bearing target node from
+    its rest position to the obstacle surface (mm); raised if needed so that
+    ``probe_clearance_mm`` of grasper motion cannot reach it."""
+    angle_deg: Range = (-15.0, 15.0)
+    """Tilt of the obstacle surface from perpendicular to that path (deg)."""
+    length_mm: float = 30.0
+    """Length of the obstacle segment (mm)."""
+    radius_mm: float = 1.0
+    """Half-thickness of the segment (mm)."""
+    friction: float = 2.0
+    """Friction coefficient of the obstacle (times the nodes' 1.0)."""
+    probe_clearance_mm: float = 8.0
+    """Grasper offsets up to this norm (the initial probes) never engage the obstacle."""
+    fixed_segment_mm: tuple[float, ...] = ()
+    """Optional explicit segment ``[x0, y0, x1, y1]`` replacing the placement above."""
+
+    def __post_init__(self) -> None:
+        _check_range("obstacle.gap_mm", self.gap_mm, lo=0.0)
+        _check_range("obstacle.angle_deg", self.angle_deg, -80.0, 80.0)
+        _positive("obstacle.length_mm", self.length_mm)
+        _positive("obstacle.radius_mm", self.radius_mm)
+        _positive("obstacle.friction", self.friction, allow_zero=True)
+        _positive("obstacle.probe_clearance_mm", self.probe_clearance_mm, allow_zero=True)
+        if len(self.fixed_segment_mm) not in (0, 4):
+            raise ValueError("obstacle.fixed_segment_mm: expected [] or [x0, y0, x1, y1]")
+
+
+@dataclass(frozen=True)
+class DesiredTargetConfig:
+    """How the desired target configuration p_d is generated per trial."""
+
+    grasp_displacement_mm: Range = (26.0, 34.0)
+    """Norm of the random grasper displacement whose settled coupled response is p_d (mm)."""
+    direction_deg: float = 10.0
+    """Mean direction of that displacement (deg from +x)."""
+    spread_deg: float = 30.0
+    """Half-width of the uniform direction range (deg)."""
+    unreachable_offset_mm: Range = (8.0, 12.0)
+    """With ``reachable=False``: norm of a random per-feature offset added to p_d,
+    a shape the local deformation cannot produce (mm)."""
+
+    def __post_init__(self) -> None:
+        _check_range("desired.grasp_displacement_mm", self.grasp_displacement_mm, lo=0.0)
+        _positive("desired.spread_deg", self.spread_deg, allow_zero=True)
+        _check_range("desired.unreachable_offset_mm", self.unreachable_offset_mm, lo=0.0)
+
+
+@dataclass(frozen=True)
+class DisturbanceConfig:
+    """Respiration and cardiac motion: a periodic displacement of all anchors."""
+
+    respiration_amplitude_mm: float = 0.05
+    """Amplitude of the respiratory displacement (mm)."""
+    respiration_period_s: float = 4.0
+    """Respiratory period (s)."""
+    cardiac_amplitude_mm: float = 0.01
+    """Amplitude of the cardiac displacement (mm)."""
+    cardiac_period_s: float = 0.8
+    """Cardiac period (s)."""
+    direction_deg: float = 90.0
+    """Direction of the displacement (deg from +x)."""
+
+    def __post_init__(self) -> None:
+        _positive("disturbance.respiration_amplitude_mm", self.respiration_amplitude_mm, True)
+        _positive("disturbance.cardiac_amplitude_mm", self.cardiac_amplitude_mm, True)
+        _positive("disturbance.respiration_period_s", self.respiration_period_s)
+        _positive("disturbance.cardiac_period_s", self.cardiac_period_s)
+
+
+@dataclass(frozen=True)
+class RandomizationConfig:
+    """Per-trial randomisation ranges (uniform)."""
+
+    adhesion_density: Range = (0.6, 1.0)
+    """Fraction of ``adhesion.pairs`` kept (at least one)."""
+    adhesion_stiffness_scale: Range = (0.8, 1.25)
+    """Factor on ``adhesion.stiffness``."""
+    target_stiffness_scale: Range = (0.8, 1.25)
+    """Factor on the target's spring and anchor stiffness."""
+
+    def __post_init__(self) -> None:
+        _check_range("randomization.adhesion_density", self.adhesion_density, 0.0, 1.0)
+        _check_range(
+            "randomization.adhesion_stiffness_scale", self.adhesion_stiffness_scale, lo=1e-9
+        )
+        _check_range("randomization.target_stiffness_scale", self.target_stiffness_scale, lo=1e-9)
+
+
+@dataclass(frozen=True)
+class EventConfig:
+    """Scheduled events (``inf`` = never)."""
+
+    adhesion_failure_time_s: float = math.inf
+    """Time at which every adhesion spring breaks (s)."""
+    obstacle_appear_time_s: float = math.inf
+    """Time at which the obstacle appears in a Coupled trial (s), placed ahead of
+    the adhesion-bearing target node's current position."""
+
+    def __post_init__(self) -> None:
+        for name in ("adhesion_failure_time_s", "obstacle_appear_time_s"):
+            v = getattr(self, name)
+            if math.isnan(v) or v < 0:
+                raise ValueError(f"events.{name}: must be >= 0 or inf, got {v}")
+
+
+@dataclass(frozen=True)
+class SimulationConfig:
+    """Time stepping of the pymunk space."""
+
+    control_period_s: float = 0.1
+    """Length of one control cycle (s)."""
+    node_mass: float = 0.005
+    """Mean node mass (m)."""
+    mass_scaling: bool = True
+    """Scale node masses by their stiffness (same settled state, faster settling per step)."""
+    node_radius_mm: float = 1.5
+    """Collision radius of target nodes (mm)."""
+    cfl: float = 1.6
+    """Substep length × highest natural frequency (explicit springs need < 2)."""
+    drag_ratio: float = 1.5
+    """Global drag rate as a multiple of the lowest natural frequency (2 = critical)."""
+    iterations: int = 6
+    """pymunk solver iterations (contacts only: springs need none)."""
+    collision_slop_mm: float = 0.01
+    """Allowed penetration of a contact (mm)."""
+    contact_correction_rate: float = 300.0
+    """Rate (1/s) at which contact penetration is pushed out (pymunk's
+    ``collision_bias = exp(-rate)``); fast, so a contact does not creep."""
+
+    def __post_init__(self) -> None:
+        _positive("simulation.control_period_s", self.control_period_s)
+        _positive("simulation.node_mass", self.node_mass)
+        _positive("simulation.node_radius_mm", self.node_radius_mm)
+        if not 0 < self.cfl < 2:
+            raise ValueError(f"simulation.cfl: must be in (0, 2), got {self.cfl}")
+        _positive("simulation.drag_ratio", self.drag_ratio)
+        if self.iterations < 1:
+            raise ValueError("simulation.iterations: must be >= 1")
+        _positive("simulation.collision_slop_mm", self.collision_slop_mm, allow_zero=True)
+        _positive("simulation.contact_correction_rate", self.contact_correction_rate)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A complete sim2d scene description (see the module docstring for units)."""
+
+    name: str = "custom"
+    """Scenario name."""
+    description: str = ""
+    """One line for humans."""
+    proxy: OrganConfig = field(default_factory=lambda: OrganConfig(name="proxy"))
+    """The manipulated proxy organ (e.g. stomach)."""
+    target: OrganConfig = field(default_factory=lambda: OrganConfig(name="target"))
+    """The target organ (e.g. pancreas)."""
+    adhesion: AdhesionConfig = field(default_factory=AdhesionConfig)
+    """Proxy–target adhesion."""
+    grasper: GrasperConfig = field(default_factory=GrasperConfig)
+    """Grasp and command limits."""
+    features: FeatureConfig = field(default_factory=lambda: FeatureConfig(((0, 0),), ((0, 0),)))
+    """Tracked features."""
+    obstacle: ObstacleConfig = field(default_factory=ObstacleConfig)
+    """Blocked-mode obstacle."""
+    desired: DesiredTargetConfig = field(default_factory=DesiredTargetConfig)
+    """Desired target generation."""
+    disturbance: DisturbanceConfig = field(default_factory=DisturbanceConfig)
+    """Physiological motion."""
+    randomization: RandomizationConfig = field(default_factory=RandomizationConfig)
+    """Per-trial randomisation."""
+    events: EventConfig = field(default_factory=EventConfig)
+    """Scheduled events."""
+    simulation: SimulationConfig = field(default_factory=SimulationConfig)
+    """Time stepping."""
+
+    def __post_init__(self) -> None:
+        for a, b in self.adhesion.pairs:
+            self.proxy.check_node("adhesion.pairs", a)
+            self.target.check_node("adhesion.pairs", b)
+        for group in self.grasper.candidates:
+            for n in group:
+                self.proxy.check_node("grasper.candidates", n)
+        for n in self.features.proxy_nodes:
+            self.proxy.check_node("features.proxy_nodes", n)
+        for n in self.features.target_nodes:
+            self.target.check_node("features.target_nodes", n)
+
+    # ---- TOML -------------------------------------------------------------
+    def to_dict(self) -> dict[str, Any]:
+        """Plain nested dict (lists for tuples), the TOML layout."""
+        return _to_plain(self)
+
+    def to_toml(self) -> str:
+        """TOML text that :meth:`from_toml` reads back to an equal scenario."""
+        return tomli_w.dumps(self.to_dict())
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> Scenario:
+        """Build from a nested dict; unknown fields or wrong types raise ``ValueError``."""
+        return _from_plain(cls, data, "")
+
+    @classmethod
+    def from_toml(cls, text: str) -> Scenario:
+        """Parse TOML text (malformed TOML raises ``ValueError``)."""
+        try:
+            data = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as exc:
+            raise ValueError(f"malformed scenario TOML: {exc}") from exc
+        return cls.from_dict(data)
+
+    def with_overrides(self, overrides: dict[str, Any]) -> Scenario:
+        """Copy with ``{"section.field": value}`` (or ``section__field``) replaced."""
+        data = self.to_dict()
+        for key, value in overrides.items():
+            parts = key.replace("__", ".").split(".")
+            node = data
+            for p in parts[:-1]:
+                if not isinstance(node.get(p), dict):
+                    raise ValueError(f"unknown scenario field {key!r}")
+                node = node[p]
+            if parts[-1] not in node:
+                raise ValueError(f"unknown scenario field {key!r}")
+            node[parts[-1]] = _to_plain(value)
+        return Scenario.from_dict(data)
+
+
+def _to_plain(obj: Any) -> Any:
+    if dataclasses.is_dataclass(obj):
+        return {f.name: _to_plain(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    if isinstance(obj, tuple | list):
+        return [_to_plain(v) for v in obj]
+    return obj
+
+
+def _coerce(tp: Any, value: Any, name: str) -> Any:
+    origin = typing.get_origin(tp)
+    if dataclasses.is_dataclass(tp):
+        if not isinstance(value, dict):
+            raise ValueError(f"{name}: expected a table")
+        return _from_plain(tp, value, name + ".")
+    if origin is tuple:
+        if not isinstance(value, list | tuple):
+            raise ValueError(f"{name}: expected a list, got {value!r}")
+        args = typing.get_args(tp)
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_coerce(args[0], v, name) for v in value)
+        if len(args) != len(value):
+            raise ValueError(f"{name}: expected {len(args)} values, got {list(value)!r}")
+        return tuple(_coerce(a, v, name) for a, v in zip(args, value))
+    if isinstance(origin, type) and origin is types.UnionType:  # pragma: no cover
+        raise TypeError(tp)
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ValueError(f"{name}: expected true/false, got {value!r}")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ValueError(f"{name}: expected an integer, got {value!r}")
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ValueError(f"{name}: expected a number, got {value!r}")
+        return float(value)
+    if tp is str:
+        if not isinstance(value, str):
+            raise ValueError(f"{name}: expected a string, got {value!r}")
+        return value
+    raise TypeError(f"unsupported field type {tp!r} for {name}")  # pragma: no cover
+
+
+def _from_plain(cls: Any, data: dict[str, Any], prefix: str) -> Any:
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    for key in data:
+        if key not in names:
+            raise ValueError(f"unknown scenario field {prefix + key!r}")
+    kwargs = {k: _coerce(hints[k], v, prefix + k) for k, v in data.items()}
+    return cls(**kwargs)
+
+
+def scenario_names() -> list[str]:
+    """Names of the packaged scenarios."""
+    return sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    """A packaged scenario by name (``"pancreas"``, ``"mesentery"``) or a TOML file."""
+    s = str(name_or_path)
+    if s in scenario_names():
+        path = SCENARIO_DIR / f"{s}.toml"
+    elif s.endswith(".toml"):
+        path = Path(s)
+        if not path.is_file():
+            raise ValueError(f"scenario file not found: {s}")
+    else:
+        raise ValueError(
+            f"unknown scenario {s!r} (known: {', '.join(scenario_names())}, or a .toml path)"
+        )
+    return Scenario.from_toml(path.read_text())
