@@ -37,6 +37,4 @@ def instances():
 def reference_solutions(raw_planners, instances):
     """Solutions of the 200 instances by IPOPT and by OSQP (each backend is compared
     with a solver other than itself)."""
-    return {
-        name: [raw_planners[name].solve(p) for p in instances] for name in ("ipopt", "osqp")
-    }
+    return {name: [raw_planners[name].solve(p) for p in instances] for name in ("ipopt", "osqp")}

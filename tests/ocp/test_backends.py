@@ -11,7 +11,7 @@ from ocp import MPCProblem, make_planner, stack_qp
 from ocp.instances import random_problem
 from ocp.problem import constraint_bounds, max_violation
 
-from .conftest import M, N_P, T
+from .conftest import N_P, M, T
 
 AGREE_MM = 1e-5
 
@@ -90,7 +90,13 @@ class BackendContract:
         assert out == "" and err == ""
 
     @settings(
-        max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+        max_examples=25,
+        deadline=None,
+        suppress_health_check=[
+            # one contract run by three subclasses, and a fixture that only resets state
+            HealthCheck.function_scoped_fixture,
+            HealthCheck.differing_executors,
+        ],
     )
     @given(
         seed=st.integers(0, 2**32 - 1),

@@ -13,7 +13,7 @@ from ocp.c_program import demo_problem, parse_output, run_program
 from ocp.codegen import build_library
 from ocp.codegen_cli import main as codegen_main
 
-from .conftest import M, N_P, T
+from .conftest import N_P, M, T
 
 pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
 
@@ -31,7 +31,9 @@ def test_codegen_bundle_runs_and_matches_python(tmp_path, raw_planners, capsys):
     import subprocess
 
     subprocess.run(
-        ["gcc", "-O2", "main.c", "cadet_mpc.c", "-o", "mpc_demo", "-lm"], cwd=out, check=True
+        ["gcc", "-O2", "main.c", "-L.", "-lcadet_mpc", "-Wl,-rpath,$ORIGIN", "-o", "mpc_demo"],
+        cwd=out,
+        check=True,
     )
     u_c, kkt, tier = parse_output(run_program(out / "mpc_demo"), T)
     problem = demo_problem(N_P, M)

@@ -9,7 +9,7 @@ import pytest
 
 from ocp import make_planner
 
-from .conftest import M, N_P, T
+from .conftest import N_P, M, T
 
 
 @pytest.fixture(scope="module")
@@ -27,7 +27,9 @@ def _wrap(stage, fn):
 
 
 def test_ipopt_non_success_falls_back_to_osqp(problem):
-    planner = make_planner("ipopt", N_P, M, T, time_budget_s=None, ipopt_options={"ipopt.max_iter": 1})
+    planner = make_planner(
+        "ipopt", N_P, M, T, time_budget_s=None, ipopt_options={"ipopt.max_iter": 1}
+    )
     res = planner.solve(problem)
     assert res.backend == "osqp" and res.status == "optimal"
     assert res.reason.startswith("ipopt: non-success status (Maximum_Iterations_Exceeded)")
@@ -95,16 +97,14 @@ def test_codegen_failure_falls_back_to_osqp(problem, codegen_cache):
     assert res.backend == "osqp" and res.reason.startswith("codegen: non-success")
 
 
-def test_small_overshoot_is_clipped_and_flagged(problem):
+def test_small_overshoot_is_clipped_and_flagged():
+    """An answer within the acceptance tolerance but outside the box is clipped and flagged."""
+    from ocp import MPCProblem
+
+    problem = MPCProblem(np.zeros(N_P), np.zeros(N_P), np.zeros((N_P, M)), np.array([52.0, 0.0]))
     planner = make_planner("osqp", N_P, M, T, fallback=False, time_budget_s=None)
-
-    def overshoot(f, p, a):
-        u, ok, status = f(p, a)
-        u = u.copy()
-        u[0, 0] = p.u_max + 5e-7  # within the acceptance tolerance, outside the box
-        return u, ok, status
-
-    _wrap(planner.stages[0], overshoot)
+    _wrap(planner.stages[0], lambda f, p, a: (lambda r: (r[0] * (1 + 1e-7), r[1], r[2]))(f(p, a)))
     res = planner.solve(problem)
     assert res.backend == "osqp" and res.clipped
     assert np.max(np.abs(res.u_sequence)) <= problem.u_max
+    np.testing.assert_allclose(res.u0, [-5.0, 0.0], atol=1e-9)

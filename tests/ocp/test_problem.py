@@ -11,7 +11,7 @@ from ocp.casadi_model import symbolic_qp, unconstrained_solution
 from ocp.instances import random_problem
 from ocp.problem import flat_parameters, max_violation, project_to_bounds
 
-from .conftest import M, N_P, T
+from .conftest import N_P, M, T
 
 
 def _ok(**kw):

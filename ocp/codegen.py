@@ -1,0 +1,257 @@
+"""Generated C for eq. (qp): CasADi code for the ``qrqp`` active-set QP solver, compiled and loaded.
+
+The generated function ``cadet_mpc`` solves the same QP as the other backends in
+three exact tiers (constraint screening), so that the common cycles cost a few
+microseconds instead of a full constrained solve:
+
+0. the closed-form unconstrained minimiser (:func:`ocp.casadi_model.unconstrained_solution`);
+   if it satisfies every bound (to ``SCREEN_TOL_MM``) it is the constrained optimum;
+1. else ``qrqp`` on the QP with the command box only; if that solution satisfies the
+   workspace and strain rows it is the optimum (a relaxation's optimum that is feasible);
+2. else ``qrqp`` on the full QP.
+
+Only the branch taken is evaluated (CasADi's short-circuit ``if_else``). Outputs:
+``u`` (m, T) column-major, i.e. ``u_0, u_1, ...`` contiguous, ``kkt_residual`` (the
+full problem's KKT residual at the answer, :func:`ocp.casadi_model.kkt_residual`) and
+``tier``. Compiled libraries are cached under :func:`cache_dir`, keyed by
+``(n_p, m, T, n_g)`` and a hash of the source and flags; never in the source tree.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from ocp.casadi_model import (
+    input_layout,
+    kkt_residual,
+    primal_violation,
+    symbolic_qp,
+    unconstrained_solution,
+)
+from ocp.problem import MPCProblem, parameter_size
+
+__all__ = [
+    "FUNCTION_NAME",
+    "SCREEN_TOL_MM",
+    "CFLAGS",
+    "build_function",
+    "generate_c",
+    "compile_library",
+    "cache_dir",
+    "CompiledMPC",
+    "CodegenBackend",
+]
+
+FUNCTION_NAME = "cadet_mpc"
+SCREEN_TOL_MM = 1e-9
+"""A relaxed solution counts as feasible for the full QP within this (mm)."""
+CFLAGS = ("-O3", "-fPIC", "-shared")
+_QRQP_OPTS = {
+    "print_iter": False,
+    "print_header": False,
+    "print_info": False,
+    "error_on_fail": False,
+    "constr_viol_tol": 1e-10,
+    "dual_inf_tol": 1e-10,
+    "max_iter": 1000,
+}
+KKT_TOL = 1e-6
+"""The answer is accepted when the generated code's KKT residual is at most this."""
+
+
+def build_function(n_p: int, m: int, horizon: int, n_g: int = 0) -> ca.Function:
+    """The tiered solver of the module docstring as one CasADi Function (MX graph)."""
+    T, nx = horizon, horizon * m
+    qp = symbolic_qp(n_p, m, T, n_g)
+    na = qp.A.shape[0]
+    layout = input_layout(n_p, m, n_g)
+    ins = [ca.MX.sym(name, *shape) for name, shape, _ in layout]
+    P = ca.vertcat(*[ca.vec(x) for x in ins])
+    x = ca.SX.sym("x", nx)
+    unc = ca.Function("tier0", [qp.p], [unconstrained_solution(qp, T)])
+    viol_all = ca.Function("viol", [qp.p, x], [primal_violation(qp, x)])
+    box_data = ca.Function("box_data", [qp.p], [qp.H, qp.f, qp.lbx, qp.ubx])
+    full_data = ca.Function("full_data", [qp.p], [qp.H, qp.f, qp.A, qp.lba, qp.uba, qp.lbx, qp.ubx])
+    lx, la = ca.SX.sym("lx", nx), ca.SX.sym("la", na)
+    kkt = ca.Function("kkt", [qp.p, x, lx, la], [kkt_residual(qp, x, lx, la)])
+    qp_box = ca.conic("qp_box", "qrqp", {"h": qp.H.sparsity(), "a": ca.Sparsity(0, nx)}, _QRQP_OPTS)
+    qp_full = ca.conic("qp_full", "qrqp", {"h": qp.H.sparsity(), "a": qp.A.sparsity()}, _QRQP_OPTS)
+
+    H, f, A, lba, uba, lbx, ubx = full_data(P)
+    s2 = qp_full(h=H, g=f, a=A, lba=lba, uba=uba, lbx=lbx, ubx=ubx)
+    out2 = ca.vertcat(s2["x"], s2["lam_x"], s2["lam_a"], 2)
+    Hb, fb, lbxb, ubxb = box_data(P)
+    s1 = qp_box(h=Hb, g=fb, lbx=lbxb, ubx=ubxb)
+    out1 = ca.vertcat(s1["x"], s1["lam_x"], ca.MX.zeros(na), 1)
+    out12 = ca.if_else(viol_all(P, s1["x"]) <= SCREEN_TOL_MM, out1, out2, True)
+    x0 = unc(P)
+    out0 = ca.vertcat(x0, ca.MX.zeros(nx + na), 0)
+    out = ca.if_else(viol_all(P, x0) <= SCREEN_TOL_MM, out0, out12, True)
+    xs, lam_x, lam_a, tier = out[:nx], out[nx : 2 * nx], out[2 * nx : 2 * nx + na], out[-1]
+    return ca.Function(
+        FUNCTION_NAME,
+        ins,
+        [ca.reshape(xs, m, T), kkt(P, xs, lam_x, lam_a), tier],
+        [name for name, _, _ in layout],
+        ["u", "kkt_residual", "tier"],
+    )
+
+
+def generate_c(fn: ca.Function, directory: Path) -> tuple[Path, Path]:
+    """Write ``<name>.c`` and ``<name>.h`` for ``fn`` into ``directory``; return their paths."""
+    directory.mkdir(parents=True, exist_ok=True)
+    cg = ca.CodeGenerator(f"{fn.name()}.c", {"with_header": True})
+    cg.add(fn)
+    cg.generate(str(directory) + os.sep)
+    return directory / f"{fn.name()}.c", directory / f"{fn.name()}.h"
+
+
+def _compiler() -> str:
+    cc = os.environ.get("CC") or shutil.which("gcc") or shutil.which("cc")
+    if not cc:
+        raise RuntimeError("no C compiler found (set CC or install gcc)")
+    return cc
+
+
+def compile_library(source: Path, library: Path) -> Path:
+    """Compile ``source`` into the shared library ``library`` (atomically replaced)."""
+    tmp = library.with_name(f".{library.name}.{os.getpid()}.tmp")
+    cmd = [_compiler(), *CFLAGS, str(source), "-o", str(tmp), "-lm"]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise RuntimeError(f"compiling {source} failed:\n{proc.stderr}")
+    os.replace(tmp, library)
+    return library
+
+
+def cache_dir() -> Path:
+    """``$CADET_CACHE_DIR/ocp``, else ``~/.cache/cadet/ocp``, else a temp dir if not writable."""
+    base = os.environ.get("CADET_CACHE_DIR")
+    root = Path(base) if base else Path.home() / ".cache" / "cadet"
+    path = root / "ocp"
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        if os.access(path, os.W_OK):
+            return path
+    except OSError:
+        pass
+    path = Path(tempfile.gettempdir()) / "cadet-cache" / "ocp"
+    path.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+def build_library(n_p: int, m: int, horizon: int, n_g: int = 0, root: Path | None = None) -> Path:
+    """Generate, compile (unless cached) and return the shared library for this size."""
+    fn = build_function(n_p, m, horizon, n_g)
+    root = cache_dir() if root is None else Path(root)
+    with tempfile.TemporaryDirectory(dir=root) as tmp:
+        src, hdr = generate_c(fn, Path(tmp))
+        salt = (" ".join(CFLAGS) + str(getattr(ca, "__version__", ""))).encode()
+        digest = hashlib.sha256(src.read_bytes() + salt).hexdigest()[:16]
+        target = root / f"mpc_np{n_p}_m{m}_T{horizon}_ng{n_g}_{digest}"
+        lib = target / f"lib{FUNCTION_NAME}.so"
+        if not lib.exists():
+            target.mkdir(parents=True, exist_ok=True)
+            for p in (src, hdr):
+                shutil.copyfile(p, target / p.name)
+            compile_library(target / src.name, lib)
+    return lib
+
+
+class CompiledMPC:
+    """A loaded ``cadet_mpc`` library called through ctypes with preallocated buffers."""
+
+    def __init__(self, library: Path, n_p: int, m: int, horizon: int, n_g: int = 0) -> None:
+        self.library = Path(library)
+        self.n_p, self.m, self.horizon, self.n_g = n_p, m, horizon, n_g
+        self._lib = ctypes.CDLL(str(self.library))
+        fn = getattr(self._lib, FUNCTION_NAME)
+        work = getattr(self._lib, f"{FUNCTION_NAME}_work")
+        i64 = ctypes.c_longlong
+        sizes = [i64() for _ in range(4)]
+        work(*[ctypes.byref(s) for s in sizes])
+        n_arg, n_res, n_iw, n_w = (int(s.value) for s in sizes)
+        self.params = np.zeros(parameter_size(n_p, m, n_g))
+        self.u = np.zeros(m * horizon)
+        self.aux = np.zeros(2)
+        self._iw = np.zeros(max(n_iw, 1), dtype=np.int64)
+        self._w = np.zeros(max(n_w, 1))
+        dptr = ctypes.POINTER(ctypes.c_double)
+        base = self.params.ctypes.data
+        self._arg = (ctypes.c_void_p * max(n_arg, 1))()
+        offset = 0
+        for i, (_, (rows, cols), _) in enumerate(input_layout(n_p, m, n_g)):
+            self._arg[i] = base + 8 * offset
+            offset += rows * cols
+        self._res = (ctypes.c_void_p * max(n_res, 1))()
+        self._res[0] = self.u.ctypes.data
+        self._res[1] = self.aux.ctypes.data
+        self._res[2] = self.aux.ctypes.data + 8
+        getattr(self._lib, f"{FUNCTION_NAME}_incref")()
+        self._mem = int(getattr(self._lib, f"{FUNCTION_NAME}_checkout")())
+        fn.argtypes = [
+            ctypes.c_void_p,
+            ctypes.c_void_p,
+            ctypes.POINTER(i64),
+            dptr,
+            ctypes.c_int,
+        ]
+        fn.restype = ctypes.c_int
+        self._call = fn
+        self._call_args = (
+            self._arg,
+            self._res,
+            self._iw.ctypes.data_as(ctypes.POINTER(i64)),
+            self._w.ctypes.data_as(dptr),
+            self._mem,
+        )
+
+    def __call__(self, params: np.ndarray) -> tuple[int, np.ndarray, float, int]:
+        """Solve for the flat parameter vector; ``(return code, u (T, m), kkt, tier)``."""
+        self.params[:] = params
+        rc = self._call(*self._call_args)
+        return rc, self.u.reshape(self.horizon, self.m).copy(), float(self.aux[0]), int(self.aux[1])
+
+
+@dataclass
+class CodegenBackend:
+    """Planner stage calling the compiled ``cadet_mpc`` (one library per strain size n_g)."""
+
+    n_p: int
+    m: int
+    horizon: int = 10
+    root: Path | None = None
+    name: str = "codegen"
+
+    def __post_init__(self) -> None:
+        self._solvers: dict[int, CompiledMPC] = {}
+
+    def prepare(self, n_g: int = 0) -> object:
+        """Build (or fetch) the solver for strain size ``n_g``."""
+        return self.compiled(n_g)
+
+    def compiled(self, n_g: int = 0) -> CompiledMPC:
+        """The loaded library for strain size ``n_g``, built on first use."""
+        if n_g not in self._solvers:
+            lib = build_library(self.n_p, self.m, self.horizon, n_g, self.root)
+            self._solvers[n_g] = CompiledMPC(lib, self.n_p, self.m, self.horizon, n_g)
+        return self._solvers[n_g]
+
+    def reset(self) -> None:
+        """No warm start to drop (the active-set solver starts cold)."""
+
+    def solve_raw(self, problem: MPCProblem, params: np.ndarray) -> tuple[np.ndarray, bool, str]:
+        rc, u, kkt, tier = self.compiled(problem.n_g)(params)
+        if rc != 0:  # a qrqp call failed (e.g. max_iter on a degenerate QP); outputs unset
+            return np.full_like(u, np.nan), False, f"generated qrqp failed (return code {rc})"
+        return u, bool(kkt <= KKT_TOL), f"tier {tier}, kkt residual {kkt:.1e}"

@@ -1,0 +1,98 @@
+"""``cadet codegen --out DIR``: the generated C solver of eq. (qp), ready to embed.
+
+Writes ``cadet_mpc.c`` / ``cadet_mpc.h`` (CasADi-generated, qrqp inside),
+``libcadet_mpc.so``, ``README.md`` (inputs and outputs with shapes and units),
+``main.c`` (calls the solver on a fixed instance) and the compiled ``mpc_demo``.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from ocp.c_program import compile_program, demo_problem, write_main
+from ocp.casadi_model import input_layout
+from ocp.codegen import CFLAGS, FUNCTION_NAME, build_function, compile_library, generate_c
+
+__all__ = ["main", "write_bundle", "usage_note"]
+
+
+def usage_note(n_p: int, m: int, horizon: int, n_g: int) -> str:
+    """The README for a generated bundle."""
+    rows = "\n".join(
+        f"| {i} | `{name}` | ({r}, {c}) | {unit} |"
+        for i, (name, (r, c), unit) in enumerate(input_layout(n_p, m, n_g))
+    )
+    return f"""# Generated MPC solver (eq. (qp) of the CADeT paper)
+
+`{FUNCTION_NAME}` solves the belief-weighted MPC QP for n_p={n_p}, m={m}, T={horizon},
+n_g={n_g} (strain rows {"on" if n_g else "off"}): the command box `|u_k|_inf <= u_max`,
+the workspace box `|offset + sum_(j<=k) u_j|_inf <= workspace` (relaxed to a recovery
+funnel when the start is outside) and, with n_g > 0, the linearised strain bound.
+Millimetres throughout. Dense inputs, column-major.
+
+## Inputs (`arg[i]`)
+
+| i | name | shape | unit |
+|---|------|-------|------|
+{rows}
+
+## Outputs (`res[i]`)
+
+| i | name | shape | meaning |
+|---|------|-------|---------|
+| 0 | `u` | ({m}, {horizon}), i.e. `u_0, u_1, ...` contiguous | commands (mm per cycle) |
+| 1 | `kkt_residual` | (1, 1) | KKT residual of the answer; accept when <= 1e-6 |
+| 2 | `tier` | (1, 1) | 0 unconstrained closed form, 1 box-only qrqp, 2 full qrqp |
+
+The return value is 0 on success and non-zero when a qrqp call failed (outputs unset):
+fall back (the Python planner goes to OSQP, then holds with u = 0).
+
+## Calling it
+
+```c
+casadi_int sz_arg, sz_res, sz_iw, sz_w;
+{FUNCTION_NAME}_work(&sz_arg, &sz_res, &sz_iw, &sz_w);   /* allocate arg/res/iw/w */
+{FUNCTION_NAME}_incref(); int mem = {FUNCTION_NAME}_checkout();
+int rc = {FUNCTION_NAME}(arg, res, iw, w, mem);
+```
+
+`main.c` is a complete example on a fixed instance; build it with
+`cc -O3 main.c {FUNCTION_NAME}.c -o mpc_demo -lm` (or link the library:
+`cc -O3 main.c -L. -l{FUNCTION_NAME} -Wl,-rpath,'$ORIGIN' -o mpc_demo -lm`) and run `./mpc_demo`
+(or `./mpc_demo --bench FILE N` to time N solves on parameter vectors from FILE).
+The shared library was built with `cc {" ".join(CFLAGS)} {FUNCTION_NAME}.c -lm`.
+"""
+
+
+def write_bundle(out: Path, n_p: int = 12, m: int = 2, horizon: int = 10, n_g: int = 0) -> Path:
+    """Write the bundle of the module docstring into ``out``; return ``out``."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    src, _ = generate_c(build_function(n_p, m, horizon, n_g), out)
+    compile_library(src, out / f"lib{FUNCTION_NAME}.so")
+    (out / "README.md").write_text(usage_note(n_p, m, horizon, n_g))
+    write_main(out, demo_problem(n_p, m, n_g), horizon)
+    compile_program(out)
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``cadet codegen``."""
+    parser = argparse.ArgumentParser(
+        prog="cadet codegen", description="Generate and compile the C solver of the MPC QP."
+    )
+    parser.add_argument("--out", required=True, type=Path, help="output directory")
+    parser.add_argument("--n-p", type=int, default=12, help="target features n_p (default 12)")
+    parser.add_argument("--m", type=int, default=2, help="command dimension m (default 2)")
+    parser.add_argument("--horizon", type=int, default=10, help="horizon T (default 10)")
+    parser.add_argument("--n-g", type=int, default=0, help="strain rows n_g, 0 = none")
+    args = parser.parse_args(argv)
+    for name in ("n_p", "m", "horizon"):
+        if getattr(args, name) < 1:
+            parser.error(f"--{name.replace('_', '-')} must be >= 1")
+    if args.n_g < 0:
+        parser.error("--n-g must be >= 0")
+    out = write_bundle(args.out, args.n_p, args.m, args.horizon, args.n_g)
+    print(f"wrote {out}: {FUNCTION_NAME}.c/.h, lib{FUNCTION_NAME}.so, README.md, main.c, mpc_demo")
+    return 0
