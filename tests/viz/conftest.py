@@ -20,10 +20,15 @@ def trial_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 @pytest.fixture
 def live_viewer() -> Iterator[object]:
-    from viz.viewer import LiveViewer
+    from viz.viewer import LocalLiveViewer
 
-    v = LiveViewer(host="127.0.0.1", port=0, scenarios=("synthetic", "other"),
-                   policies=("cadet", "none"), verbose=False)
+    v = LocalLiveViewer(
+        host="127.0.0.1",
+        port=0,
+        scenarios=("synthetic", "other"),
+        policies=("cadet", "none"),
+        verbose=False,
+    )
     try:
         yield v
     finally:

@@ -15,13 +15,15 @@ import pytest
 from PIL import Image
 
 from viz._chromium import Chromium, find_chromium
+from viz.live import LiveViewer
 from viz.synthetic import synthetic_frames
-from viz.viewer import LiveViewer, ReplayViewer
+from viz.viewer import ReplayViewer
 
 pytestmark = [
     pytest.mark.browser,
-    pytest.mark.skipif(find_chromium() is None,
-                       reason="chromium not installed (apt-get install chromium)"),
+    pytest.mark.skipif(
+        find_chromium() is None, reason="chromium not installed (apt-get install chromium)"
+    ),
 ]
 
 CANVAS_RECT = """(() => { const c = [...document.querySelectorAll('canvas')]
@@ -46,7 +48,7 @@ def coloured_fraction(png: bytes, box: tuple[float, float, float, float]) -> flo
     """
     img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=int)
     x0, y0, x1, y1 = (int(v) for v in box)
-    crop = img[max(y0, 0):y1, max(x0, 0):x1]
+    crop = img[max(y0, 0) : y1, max(x0, 0) : x1]
     sat = crop.max(axis=-1) - crop.min(axis=-1)
     return float((sat > 60).mean())
 
@@ -108,8 +110,13 @@ def test_replay_page(browser, trial_dir, tmp_path):
 
 
 def test_live_page_and_restart(browser, tmp_path):
-    v = LiveViewer(host="127.0.0.1", port=0, scenarios=("synthetic", "other"),
-                   policies=("cadet", "none"), verbose=False)
+    v = LiveViewer(
+        host="127.0.0.1",
+        port=0,
+        scenarios=("synthetic", "other"),
+        policies=("cadet", "none"),
+        verbose=False,
+    )
     got: list[dict] = []
     v.on_restart(got.append)
     try:
@@ -121,8 +128,10 @@ def test_live_page_and_restart(browser, tmp_path):
         browser.wait_for("document.querySelector('#cadet-simplex') !== null", timeout_s=40)
         frac = wait_scene(browser, tmp_path, "live")
         assert frac > 0.01, f"3D canvas looks empty ({frac:.4f} coloured)"
-        assert browser.evaluate("document.querySelector('#cadet-status').textContent"
-                                ).count("live") == 1
+        assert (
+            browser.evaluate("document.querySelector('#cadet-status').textContent").count("live")
+            == 1
+        )
         assert browser.evaluate(click_button("Restart"))
         deadline = time.monotonic() + 10
         while not got and time.monotonic() < deadline:

@@ -36,15 +36,21 @@ def tiny():
 
 
 def test_belief_error(tmp_path, tiny):
-    check(figures.plot_belief_error(tiny["t"], tiny["b"], tiny["e"], tmp_path / "a" / "be",
-                                    kind=tiny["k"], title="tiny"), min_ink=0.15)
+    check(
+        figures.plot_belief_error(
+            tiny["t"], tiny["b"], tiny["e"], tmp_path / "a" / "be", kind=tiny["k"], title="tiny"
+        ),
+        min_ink=0.15,
+    )
 
 
 def test_entropy_modes(tmp_path, tiny):
     t, h = tiny["t"], tiny["h"]
     rng = np.random.default_rng(0)
-    curves = {m: {"CADeT": (t, h), "No additional probing": (t, 0.65 + 0.05 * rng.random(
-        (4, t.size)))} for m in ("decoupled", "coupled", "blocked")}
+    curves = {
+        m: {"CADeT": (t, h), "No additional probing": (t, 0.65 + 0.05 * rng.random((4, t.size)))}
+        for m in ("decoupled", "coupled", "blocked")
+    }
     check(figures.plot_entropy_modes(curves, tmp_path / "entropy"))
 
 
@@ -52,32 +58,47 @@ def test_confusion(tmp_path):
     labels = ("D", "C", "B")
     m1 = np.array([[48, 1, 1], [0, 50, 0], [46, 0, 4]])
     m2 = np.array([[50, 0, 0], [0, 50, 0], [1, 0, 49]])
-    paths = figures.plot_confusion({"No probing": (labels, m1), "CADeT": (labels, m2)},
-                                   tmp_path / "cm")
+    paths = figures.plot_confusion(
+        {"No probing": (labels, m1), "CADeT": (labels, m2)}, tmp_path / "cm"
+    )
     check(paths, min_ink=0.05)
 
 
 def test_simplex(tmp_path, tiny):
-    check(figures.plot_simplex_trajectories([tiny["b"], tiny["b"][::-1], tiny["b"][:3]],
-                                            tmp_path / "simplex"))
+    check(
+        figures.plot_simplex_trajectories(
+            [tiny["b"], tiny["b"][::-1], tiny["b"][:3]], tmp_path / "simplex"
+        )
+    )
     check(figures.plot_simplex_trajectories({"one": tiny["b"]}, tmp_path / "simplex1"))
 
 
 def test_dtr_and_gp(tmp_path, tiny):
     t = tiny["t"]
-    dtr = {m: (t, (0.05 * i + 0.2) * (1 - np.exp(-t))) for i, m in
-           enumerate(("CADeT", "GP-WRM", "Online GPR", "Jacobian", "FEM"))}
+    dtr = {
+        m: (t, (0.05 * i + 0.2) * (1 - np.exp(-t)))
+        for i, m in enumerate(("CADeT", "GP-WRM", "Online GPR", "Jacobian", "FEM"))
+    }
     check(figures.plot_dtr(dtr, tmp_path / "dtr"))
-    gp = {"Gated": (t, tiny["e"]), "Clean": (t, tiny["e"] * 0.9),
-          "Direct update": (t, np.vstack([tiny["e"] * 1.3, tiny["e"] * 1.5]))}
+    gp = {
+        "Gated": (t, tiny["e"]),
+        "Clean": (t, tiny["e"] * 0.9),
+        "Direct update": (t, np.vstack([tiny["e"] * 1.3, tiny["e"] * 1.5])),
+    }
     check(figures.plot_gp_contamination(gp, tmp_path / "gp"))
 
 
 def test_lambda_sensitivity(tmp_path):
-    rows = [dict(lambda_b=lb, accuracy=a, blocked_recall=r, b_to_d=bd, conv_time_mean=m,
-                 conv_time_std=s) for lb, a, r, bd, m, s in
-            [(0.2, 98.0, 94.0, 4.0, 15.4, 0.5), (0.4, 99.3, 98.0, 0.0, 13.2, 0.4),
-             (0.95, 91.3, 82.0, 18.0, 20.2, 2.4)]]
+    rows = [
+        dict(
+            lambda_b=lb, accuracy=a, blocked_recall=r, b_to_d=bd, conv_time_mean=m, conv_time_std=s
+        )
+        for lb, a, r, bd, m, s in [
+            (0.2, 98.0, 94.0, 4.0, 15.4, 0.5),
+            (0.4, 99.3, 98.0, 0.0, 13.2, 0.4),
+            (0.95, 91.3, 82.0, 18.0, 20.2, 2.4),
+        ]
+    ]
     paths = figures.plot_lambda_sensitivity(rows[::-1], tmp_path / "lam")
     check(paths)
     tex = paths[2].read_text()
@@ -86,7 +107,11 @@ def test_lambda_sensitivity(tmp_path):
 
 def test_figures_from_trial(tmp_path, trial_dir):
     paths = figures.figures_from_trial(trial_dir, tmp_path)
-    assert [p.name for p in paths] == ["belief_error.png", "belief_error.pdf",
-                                       "simplex.png", "simplex.pdf"]
+    assert [p.name for p in paths] == [
+        "belief_error.png",
+        "belief_error.pdf",
+        "simplex.png",
+        "simplex.pdf",
+    ]
     check(paths[:2], min_ink=0.15)
     check(paths[2:])

@@ -41,8 +41,7 @@ def test_alternative_spellings():
         "proxy": {"nodes": [[0, 0], [1, 0], [1, 1]], "springs": [[0, 1], [1, 2], [2, 9]]},
         "target": {"positions": np.zeros(6)},  # flat (x0, y0, ...) accepted
         "adhesion": [{"a": [0, 0], "b": [0, -1], "stretch": 1.2, "broken": True}],
-        "obstacles": [{"type": "polygon", "points": [[0, 0], [1, 0], [0, 1]]},
-                      [[5, 5], [6, 6]]],
+        "obstacles": [{"type": "polygon", "points": [[0, 0], [1, 0], [0, 1]]}, [[5, 5], [6, 6]]],
         "grasper": {"position": [0.5, 0.5]},
         "feature_indices": {"g": [0, 2, 99]},
         "desired_target": [1, 2, 3, 4],

@@ -9,8 +9,9 @@ import numpy as np
 
 from cadet_ppl.trial_log import load_trial
 from viz import cli
+from viz.live import LiveViewer
 from viz.synthetic import synthetic_frames
-from viz.viewer import LiveViewer, ReplayViewer
+from viz.viewer import LocalLiveViewer, ReplayViewer
 
 
 def test_publish_is_cheap_and_renders(live_viewer):
@@ -55,7 +56,7 @@ def test_taken_port_moves_to_a_free_one():
         s.bind(("127.0.0.1", 0))
         s.listen()
         taken = s.getsockname()[1]
-        v = LiveViewer(host="127.0.0.1", port=taken, verbose=False)
+        v = LocalLiveViewer(host="127.0.0.1", port=taken, verbose=False)
         try:
             assert v.port != taken and v.url == f"http://127.0.0.1:{v.port}/"
         finally:
@@ -100,3 +101,27 @@ def test_cli_serves_for_duration(trial_dir, capsys):
 def test_cli_rejects_a_non_trial_dir(tmp_path, capsys):
     assert cli.main([str(tmp_path), "--duration", "0"]) == 2
     assert "not a trial directory" in capsys.readouterr().err
+
+
+def test_process_viewer_batches_frames_and_draws():
+    """LiveViewer (child process): every cycle's scalars arrive, scenes are throttled."""
+    v = LiveViewer(host="127.0.0.1", port=0, verbose=False, scene_hz=20)
+    try:
+        frames = synthetic_frames(50)
+        for f in frames:
+            v.publish(f)
+            time.sleep(0.005)
+        v.flush()
+        assert v.published == 50 and 1 <= v.sent_batches < 50
+        deadline = time.monotonic() + 10
+        stats = v.stats
+        while (
+            stats.get("frames") != 50 or stats["scene_updates"] < 1
+        ) and time.monotonic() < deadline:
+            time.sleep(0.05)
+            stats = v.stats
+        assert stats["frames"] == 50 and stats["scene_updates"] >= 1
+    finally:
+        v.close()
+        v.close()
+    assert v._proc.returncode is not None

@@ -113,13 +113,15 @@ def rig(rig_factory: Any) -> Rig:
 
 
 def make_plant(rig: Rig, scene: Any, *, hand_eye_deg: float = 0.0,
-               lost_frames_to_hold: int = 3) -> DvrkPlant:
+               lost_frames_to_hold: int = 3, safety: SafetyConfig = SAFETY,
+               settle_tolerance_m: float = 2e-4) -> DvrkPlant:
     """A DvrkPlant on ``rig`` whose scene is driven by the fake arm."""
     base_from_camera = rot_z(hand_eye_deg)
     link = rig.fake.attach_scene(scene, np.linalg.inv(base_from_camera))
-    safety = SafetyLayer(rig.backend, SAFETY, HandEye(base_from_camera), RATE_HZ)
+    safety = SafetyLayer(rig.backend, safety, HandEye(base_from_camera), RATE_HZ)
     return DvrkPlant(rig.backend, safety, Sim2dFeatureSource(link), control_period_s=PERIOD_S,
-                     lost_frames_to_hold=lost_frames_to_hold, ready_timeout_s=3.0)
+                     lost_frames_to_hold=lost_frames_to_hold, ready_timeout_s=3.0,
+                     settle_tolerance_m=settle_tolerance_m)
 
 
 def assert_within_limits(fake: FakeSocketStreamer, config: SafetyConfig = SAFETY) -> None:
@@ -150,7 +152,7 @@ def p_control(obs: Observation, p_d: np.ndarray, u_max: float, gain: float = 0.8
     return np.clip(-gain * e / 0.6, -u_max, u_max)
 
 
-def run_trial(plant: DvrkPlant, cycles: int, *, on_cycle: Any = None
+def run_trial(plant: DvrkPlant, cycles: int, *, on_cycle: Any = None, gain: float = 0.8
               ) -> tuple[list[float], list[dict[str, Any]]]:
     """Bounded closed loop with the P stand-in; errors and infos per cycle."""
     obs, _ = plant.reset_plant(0)
@@ -159,7 +161,7 @@ def run_trial(plant: DvrkPlant, cycles: int, *, on_cycle: Any = None
     for k in range(cycles):
         if on_cycle is not None:
             on_cycle(k)
-        obs, info = plant.apply(p_control(obs, p_d, plant.u_max_mm))
+        obs, info = plant.apply(p_control(obs, p_d, plant.u_max_mm, gain))
         infos.append(info)
         errors.append(target_error(obs, p_d) if not np.isnan(obs.target_features).any()
                       else float("nan"))

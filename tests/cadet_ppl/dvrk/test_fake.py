@@ -105,7 +105,6 @@ def test_state_transitions_power_on_home_fault_recover(fake_factory: Any, client
     client.drain(0.02)
     fake.inject_fault("PSM1 watchdog")
     msgs = client.drain(0.05)
-    assert {"error": {"Message": "PSM1: PSM1 watchdog"}}.items() or True
     assert any(m.get("error", {}).get("Message") == "PSM1: PSM1 watchdog" for m in msgs)
     assert any(m.get("operating_state", {}).get("State") == "FAULT" for m in msgs)
     client.send(fake, {"state_command": "enable"})

@@ -68,6 +68,8 @@ class StubBackend:
         if self.echo:
             self.pose = pose.copy()
             self.measured = pose.copy()
+        elif len(self.sent) > 4:  # latency: the setpoint shows an older goal
+            self.pose = self.sent[-5].copy()
         return True
 
     def move_cp(self, pose: np.ndarray) -> bool:
@@ -204,11 +206,15 @@ def test_goal_rotations_are_re_orthonormalised_setpoint_rotation() -> None:
 
 def test_increments_accumulate_on_the_last_goal_when_the_setpoint_echo_lags() -> None:
     layer, backend, _ = _layer()
-    backend.echo = False  # setpoint_cp lags (latency): it still shows the start pose
+    backend.echo = False  # setpoint_cp lags (latency): it shows an older goal
     for _ in range(3):
         layer.step_camera(np.array([0.001, 0.0, 0.0]), duration_s=0.02)
     xs = [g[0, 3] for g in backend.sent]
     assert np.all(np.diff(xs) > 0) and xs[-1] == pytest.approx(0.003)
+    backend.pose = make_pose(np.eye(3), (0.0, 0.01, -0.1))  # moved by someone else
+    backend.measured = backend.pose.copy()
+    layer.step_camera(np.array([0.001, 0.0, 0.0]), duration_s=0.01)
+    assert np.allclose(backend.sent[-1][:3, 3], [0.001, 0.01, -0.1])  # re-synchronised
 
 
 def test_after_a_hold_commands_resync_from_the_robot_setpoint() -> None:

@@ -1,0 +1,67 @@
+"""``cadet dvrk fake`` and ``cadet dvrk run`` (with the in-process fake and a toy scene)."""
+
+from __future__ import annotations
+
+import json
+import socket
+import threading
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from cadet_ppl.dvrk.cli import fake_main, run_main
+
+
+def test_fake_command_prints_its_port_and_streams_to_send_to(capsys: Any) -> None:
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        sock.bind(("127.0.0.1", 0))
+        sock.settimeout(2.0)
+        port = sock.getsockname()[1]
+        got: list[dict] = []
+
+        def receive() -> None:
+            try:
+                got.append(json.loads(sock.recvfrom(4096)[0]))
+            except OSError:
+                pass
+
+        t = threading.Thread(target=receive)
+        t.start()
+        assert fake_main(["--send-to", f"127.0.0.1:{port}", "--duration", "0.3", "--ready"]) == 0
+        t.join(timeout=3.0)
+    finally:
+        sock.close()
+    out = capsys.readouterr().out
+    assert "listening on 127.0.0.1:" in out and f"sending to 127.0.0.1:{port}" in out
+    assert got and len(got[0]) == 1
+
+
+def test_fake_command_rejects_bad_address() -> None:
+    with pytest.raises(SystemExit):
+        fake_main(["--send-to", "nohost"])
+
+
+def test_run_command_on_the_in_process_fake(tmp_path: Path, monkeypatch: Any, h: Any,
+                                            capsys: Any) -> None:
+    import sim2d
+
+    monkeypatch.setattr(sim2d, "make_env", lambda **kw: h.LinearScene(kw["mode"]), raising=False)
+    cfg = tmp_path / "dvrk.toml"
+    cfg.write_text("control_period_s = 0.03\n[streamer]\nclient_port = 0\nrate_hz = 200.0\n"
+                   "[safety]\nstale_after_periods = 40.0\n[fake]\nenabled = true\n")
+    assert run_main(["--config", str(cfg), "--controller", "proportional", "--cycles", "20",
+                     "--print-every", "19"]) == 0
+    out = capsys.readouterr().out
+    first, last = (float(line.split("e = ")[1].split()[0]) for line in out.splitlines()
+                   if "e = " in line)
+    assert last < 0.3 * first
+    assert "holds by reason: none" in out
+
+
+def test_run_command_reports_bad_config(tmp_path: Path) -> None:
+    cfg = tmp_path / "dvrk.toml"
+    cfg.write_text("[safety]\nmax_increment_m = -1\n")
+    with pytest.raises(ValueError, match="SafetyConfig.max_increment_m"):
+        run_main(["--config", str(cfg)])

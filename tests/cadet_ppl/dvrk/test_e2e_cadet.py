@@ -1,0 +1,47 @@
+"""End to end over real UDP: CadetController → DvrkPlant → SocketStreamerBackend →
+FakeSocketStreamer → sim2d pancreas scene (coupled) → features back → controller.
+
+The lead's trial runner drives the DvrkPlant exactly as it drives sim2d. Checks
+that the coupled mode is identified and that the target error falls. Skips, with
+the reason, while ``cadet_ppl.controller`` or ``sim2d.make_env`` is unavailable.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+from typing import Any
+
+import numpy as np
+import pytest
+
+
+def _require(module: str, attr: str) -> Any:
+    try:
+        mod = importlib.import_module(module)
+    except ImportError as exc:
+        pytest.skip(f"{module} is not importable yet ({exc})")
+    if not hasattr(mod, attr):
+        pytest.skip(f"{module}.{attr} does not exist yet")
+    return getattr(mod, attr)
+
+
+def test_coupled_trial_over_the_fake_identifies_the_mode_and_reduces_the_error(
+        rig: Any, h: Any) -> None:
+    _require("cadet_ppl.controller", "CadetController")
+    make_env = _require("sim2d", "make_env")
+    trial = importlib.import_module("cadet_ppl.experiments.trial")
+
+    scene = make_env(scenario="pancreas", mode="coupled", seed=0)
+    # advertise the scene's own bound (|u|_inf <= u_max_mm) so the sim never clips
+    safety = dataclasses.replace(h.SAFETY, max_increment_m=scene.u_max_mm * np.sqrt(2) / 1000)
+    # settle tightly so each frame shows (almost) all of its command: the fake's lag is
+    # first order, so the wait is ~9 time constants (45 ms)
+    plant = h.make_plant(rig, scene, safety=safety, settle_tolerance_m=1e-6)
+    assert plant.u_max_mm == pytest.approx(scene.u_max_mm)
+    spec = trial.TrialSpec(scenario="pancreas", mode="coupled", seed=0, max_cycles=300)
+    summary, _ = trial.run_trial(spec, plant=plant)
+    assert summary["identified_mode"] == "coupled", summary
+    assert summary["final_error_mm"] < 0.5 * summary["initial_error_mm"], summary
+    assert plant.safety.faults == [], plant.safety.faults
+    h.assert_within_limits(rig.fake, safety)

@@ -1,0 +1,124 @@
+"""DvrkPlant over real loopback UDP: the closed loop with a proportional stand-in controller,
+under packet loss, latency, a mid-trial FAULT, stale data and lost features."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pytest
+
+from cadet_ppl.dvrk.fake import NetworkConditions
+from cadet_ppl.plant import Plant
+
+
+def test_plant_satisfies_the_plant_protocol(rig: Any, h: Any) -> None:
+    plant = h.make_plant(rig, h.LinearScene())
+    assert isinstance(plant, Plant)
+    assert plant.u_max_mm == pytest.approx(7.5 / np.sqrt(2))
+    with pytest.raises(ValueError, match="shape"):
+        plant.apply(np.zeros(3))
+
+
+def test_closed_loop_over_udp_converges_within_limits(rig: Any, h: Any) -> None:
+    scene = h.LinearScene()
+    plant = h.make_plant(rig, scene, hand_eye_deg=120.0)  # a wrong mapping would diverge
+    errors, infos = h.run_trial(plant, 25)
+    assert errors[-1] < 0.1 * errors[0]
+    assert all(i["hold_reason"] is None for i in infos), plant.safety.faults
+    h.assert_within_limits(rig.fake)
+    # the scene moved by what the controller asked, in its own frame (mm)
+    total = np.sum(scene.applied, axis=0)
+    assert np.allclose(total, scene.goal_offset, atol=0.5)
+    obs, _ = plant.apply(np.zeros(2))
+    assert np.allclose(obs.grasp_offset_mm, scene.offset, atol=0.5)
+
+
+@pytest.mark.parametrize("network", [
+    NetworkConditions(loss=0.2),
+    NetworkConditions(latency_s=0.05),
+    NetworkConditions(latency_s=0.05, loss=0.2, reorder=0.1),
+], ids=["loss20", "latency50ms", "latency50ms+loss20+reorder10"])
+def test_loss_and_latency_keep_limits_and_converge(rig_factory: Any, h: Any,
+                                                   network: NetworkConditions) -> None:
+    rig = rig_factory(network, seed=3)
+    plant = h.make_plant(rig, h.LinearScene())
+    # 50 ms each way is ~3 cycles of dead time at this 30 ms test period: a lower gain
+    # keeps the delayed loop stable (a property of the loop, not of the adapter)
+    gain = 0.8 if network.latency_s == 0 else 0.3
+    errors, infos = h.run_trial(plant, 40, gain=gain)
+    h.assert_within_limits(rig.fake)
+    assert errors[-1] < 0.2 * errors[0], (errors, plant.safety.fault_counts)
+    print(f"{network}: e {errors[0]:.1f} -> {errors[-1]:.2f} mm; "
+          f"holds {dict(plant.safety.fault_counts)}; dropped {dict(rig.fake.dropped)}")
+
+
+def test_fault_mid_trial_holds_reports_keeps_running_and_recovers(rig: Any, h: Any) -> None:
+    plant = h.make_plant(rig, h.LinearScene())
+    fault_at, recover_at = 5, 12
+    sent_at_fault: list[int] = []
+
+    def events(k: int) -> None:
+        if k == fault_at:
+            rig.fake.inject_fault("joint 2 power fault")
+            sent_at_fault.append(len(rig.fake.goals))
+        if k == recover_at:
+            rig.fake.power_on()
+
+    errors, infos = h.run_trial(plant, 35, on_cycle=events)
+    reasons = [i["hold_reason"] for i in infos]
+    assert all(r is None for r in reasons[:fault_at])
+    held = reasons[fault_at + 1:recover_at]
+    assert held and all(r == "arm FAULT: PSM1: joint 2 power fault" for r in held)
+    assert reasons[-1] is None  # resumed after power-on
+    assert plant.safety.faults[0].reason == "arm FAULT: PSM1: joint 2 power fault"
+    # goals sent during the fault were at most those in flight when it happened
+    assert rig.fake.rejected["servo_cp ignored: FAULT, homed=True"] <= 8
+    assert rig.backend.stats["sent"] > 0 and errors[-1] < 0.2 * errors[0]
+    h.assert_within_limits(rig.fake)
+
+
+def test_stale_stream_holds_then_resumes(rig: Any, h: Any) -> None:
+    plant = h.make_plant(rig, h.LinearScene())
+
+    def events(k: int) -> None:
+        if k == 4:
+            rig.fake.set_streaming(False)
+        if k == 14:
+            rig.fake.set_streaming(True)
+
+    errors, infos = h.run_trial(plant, 20, on_cycle=events)
+    reasons = [i["hold_reason"] or "" for i in infos]
+    assert any("stale" in r for r in reasons[4:15]), reasons
+    assert reasons[-1] == ""
+    h.assert_within_limits(rig.fake)
+
+
+def test_frozen_timestamp_holds(rig: Any, h: Any) -> None:
+    plant = h.make_plant(rig, h.LinearScene())
+    plant.reset_plant(0)
+    rig.fake.freeze_timestamp(True)
+    reasons = [plant.apply(np.array([1.0, 0.0]))[1]["hold_reason"] for _ in range(12)]
+    assert "measured_cp timestamp not advancing" in reasons
+
+
+def test_lost_features_hold_after_k_frames_and_resume(rig: Any, h: Any) -> None:
+    scene = h.LinearScene(lose={3, 4, 5, 6, 7})
+    plant = h.make_plant(rig, scene, lost_frames_to_hold=3)
+    errors, infos = h.run_trial(plant, 14)
+    lost = [i["lost_frames"] for i in infos]
+    assert lost[2:7] == [1, 2, 3, 4, 5]
+    reasons = [i["hold_reason"] for i in infos]
+    assert reasons[4] == "features lost for 3 frames"
+    assert reasons[5] == "features lost for 4 frames"
+    assert reasons[8] is None and np.isnan(errors[4]) and not np.isnan(errors[-1])
+    # no motion forwarded to the scene while held
+    assert np.allclose(scene.applied[6], 0.0, atol=0.05)
+
+
+def test_reset_fails_with_the_reason_when_the_arm_is_not_ready(rig_factory: Any, h: Any) -> None:
+    rig = rig_factory(ready=False)
+    plant = h.make_plant(rig, h.LinearScene())
+    plant.ready_timeout_s = 0.2
+    with pytest.raises(RuntimeError, match="arm DISABLED"):
+        plant.reset_plant(0)

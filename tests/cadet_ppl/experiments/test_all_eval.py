@@ -1,0 +1,49 @@
+"""`cadet eval all` (tiny): every part runs and one report puts numbers beside the paper's."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+pytest.importorskip("sim2d", reason="sim2d (the pymunk plant) is not importable")
+
+from cadet_ppl.experiments import all_eval  # noqa: E402
+
+
+def test_tiny_all(tmp_path):
+    argv = [
+        "--trials",
+        "1",
+        "--max-cycles",
+        "25",
+        "--workers",
+        "1",
+        "--no-progress",
+        "--out",
+        str(tmp_path),
+    ]
+    assert all_eval.main(argv) == 0
+    text = (tmp_path / "report.md").read_text()
+    for part in (
+        "Mode identification",
+        "Component ablation",
+        "Comparison with existing",
+        "Robustness",
+        "Headline",
+    ):
+        assert part in text
+    assert "paper" in text.lower()
+    walls = json.loads((tmp_path / "wall_time_s.json").read_text())
+    assert set(walls) == {"modes", "manipulation", "baselines", "robustness"}
+    modes = sorted(p.name for p in (tmp_path / "modes").iterdir() if p.is_dir())
+    assert "eig_lb0.95" in modes and "none_lb0.4" in modes
+
+
+def test_bad_input_writes_nothing(tmp_path):
+    out = tmp_path / "out"
+    with pytest.raises(ValueError):
+        all_eval.main(["--trials", "0", "--out", str(out), "--no-progress"])
+    with pytest.raises(ValueError):
+        all_eval.main(["--scenario", "nope", "--out", str(out), "--no-progress"])
+    assert not out.exists()

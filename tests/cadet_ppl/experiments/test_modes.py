@@ -1,0 +1,74 @@
+"""A tiny `cadet eval modes`: the suite, its files, resume and executor invariance."""
+
+import json
+
+import pytest
+
+from cadet_ppl.cli import main
+from cadet_ppl.config import CadetConfig
+from cadet_ppl.experiments.modes import mode_specs
+from cadet_ppl.experiments.suite import run_suite
+
+CFG = CadetConfig(planner="osqp")
+
+
+def _strip(results):
+    return [{k: v for k, v in r.items() if k != "wall_time_s"} for r in results]
+
+
+def test_tiny_suite_writes_tables_and_resumes(tmp_path, capsys):
+    out = tmp_path / "modes"
+    argv = ["eval", "modes", "--trials-per-mode", "1", "--policy", "eig", "none",
+            "--workers", "1", "--out", str(out), "--no-progress", "--max-cycles", "60"]
+    assert main(argv) == 0
+    s = json.loads((out / "eig_lb0.4" / "summary.json").read_text())
+    for key in ("accuracy", "blocked_recall", "blocked_to_decoupled", "confusion",
+                "belief_conv_time_s", "probe_count", "trials", "wall_time_s"):
+        assert key in s
+    assert s["trials"] == 3 and s["confusion"]["labels"] == ["decoupled", "coupled", "blocked"]
+    assert (out / "eig_lb0.4" / "trials.csv").read_text().count("\n") == 4
+    report = (out / "report.md").read_text()
+    assert "99.3 %" in report  # the paper's figure beside ours
+    trial_files = sorted((out / "trials" / "eig_lb0.4").glob("*.json"))
+    assert len(trial_files) == 3
+    stamp = [f.stat().st_mtime_ns for f in trial_files]
+    assert main(argv) == 0  # resume: nothing rerun
+    assert [f.stat().st_mtime_ns for f in trial_files] == stamp
+
+
+def test_results_identical_across_worker_counts():
+    specs = mode_specs(1, 10000, CFG, max_cycles=40)
+    a = run_suite(specs, workers=1, progress=False)
+    b = run_suite(specs, workers=2, progress=False)
+    assert _strip(a) == _strip(b)
+
+
+def test_results_identical_on_ray():
+    pytest.importorskip("ray")
+    specs = mode_specs(1, 10000, CFG, max_cycles=30)[:2]
+    a = run_suite(specs, workers=1, progress=False)
+    b = run_suite(specs, workers=2, executor="ray", progress=False)
+    assert _strip(a) == _strip(b)
+
+
+@pytest.mark.parametrize("argv,needle", [
+    (["--policy", "greedy"], "invalid choice"),
+    (["--scenario", "liver"], "liver"),
+    (["--lambda-b", "1.5"], "lambda-b"),
+    (["--trials-per-mode", "0"], "trials-per-mode"),
+])
+def test_bad_input_exits_nonzero_and_writes_nothing(tmp_path, capsys, argv, needle):
+    out = tmp_path / "bad"
+    with pytest.raises(SystemExit) if needle == "invalid choice" else _nullcontext():
+        rc = main(["eval", "modes", "--out", str(out), *argv])
+        assert rc == 2
+    assert needle in capsys.readouterr().err
+    assert not out.exists()
+
+
+class _nullcontext:
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False

@@ -1,0 +1,71 @@
+"""`cadet eval robustness` (tiny), the contamination wrapper and re-identification timing."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+
+import numpy as np
+import pytest
+
+pytest.importorskip("sim2d", reason="sim2d (the pymunk plant) is not importable")
+
+from cadet_ppl.experiments import robustness  # noqa: E402
+
+
+def test_frozen_target_plant_fakes_the_first_m_responses():
+    import sim2d
+
+    plant = robustness.FrozenTargetPlant(sim2d.make_env("pancreas", seed=3), n=2)
+    obs0, info0 = plant.reset_plant(3)
+    p_ref = info0["target_features_true"]
+    moved = []
+    for k in range(4):
+        obs, info = plant.apply(np.array([3.0, 0.0]))
+        moved.append(np.abs(obs.target_features - p_ref).max())
+        assert info["injected"] == (k < 2)
+    assert moved[0] < 1.0 and moved[1] < 1.0  # noise only
+    assert moved[2] > 2.0 and moved[3] > 2.0  # real tracking again
+    assert plant.trial_summary()["seed"] == 3  # attributes pass through
+
+
+def test_reidentified_after_is_exact():
+    b = [[0, 1, 0]] * 3 + [[1, 0, 0], [0, 1, 0], [1, 0, 0], [1, 0, 0], [1, 0, 0]]
+    t = [0.1 * k for k in range(len(b))]
+    assert robustness.reidentified_after(b, t, 2, 0) == pytest.approx(0.3)
+    assert robustness.reidentified_after(b, t, 2, 2) is None
+
+
+def test_tiny_robustness(tmp_path):
+    argv = [
+        "--trials",
+        "1",
+        "--max-cycles",
+        "30",
+        "--workers",
+        "1",
+        "--no-progress",
+        "--figures",
+        "--out",
+        str(tmp_path),
+    ]
+    assert robustness.main(argv) == 0
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert set(s["contamination"]) == {"clean", "direct", "gated"}
+    assert s["contamination"]["direct"]["error_curve"]["mean"]
+    assert set(s["reachability"]) == {c for c, _, _ in robustness.REACH_CASES}
+    assert len(s["switches"]) == 4
+    text = (tmp_path / "report.md").read_text()
+    assert "Reachability" in text and "contamination" in text
+    if importlib.util.find_spec("matplotlib"):
+        assert (tmp_path / "fig_gp_contamination.png").is_file()
+
+
+@pytest.mark.parametrize(
+    "argv", [["--transition-epsilon", "0"], ["--failure-time", "-1"], ["--part", "nope"]]
+)
+def test_bad_input_writes_nothing(tmp_path, argv):
+    out = tmp_path / "out"
+    with pytest.raises((ValueError, SystemExit)):
+        robustness.main(argv + ["--out", str(out), "--no-progress"])
+    assert not out.exists()

@@ -1,0 +1,267 @@
+"""The baseline controllers (cadet_ppl.baselines) on a synthetic linear plant."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from cadet_ppl.baselines import (
+    BASELINES,
+    GPActiveSet,
+    JacobianBasedController,
+    make_baseline,
+    saturate,
+)
+from cadet_ppl.baselines._common import keep_in_workspace, least_squares_jacobian
+from cadet_ppl.config import CadetConfig
+from cadet_ppl.plant import Observation
+from cadet_ppl.proxy_jacobian import BroydenJacobian
+
+
+class SyntheticPlant:
+    """Δg = A u, Δp = J Δg (+ noise); p_d = p_0 + J A d is reachable.
+
+    ``nominal_target_jacobian()`` is a deliberately mismatched model (0.7 × the
+    truth, slightly rotated) for the model-based baseline.
+    """
+
+    action_dim = 2
+    u_max_mm = 5.0
+    control_period_s = 0.1
+
+    def __init__(self, n_g: int = 8, n_p: int = 6, noise: float = 0.05) -> None:
+        rng = np.random.default_rng(7)
+        self.A = rng.uniform(0.4, 1.0, (n_g, 1)) * np.tile(np.eye(2), (n_g // 2, 1))
+        self.A += rng.normal(0, 0.05, self.A.shape)
+        self.J = rng.uniform(0.0, 0.3, (n_p, n_g))
+        self.n_g, self.n_p, self.noise = n_g, n_p, noise
+
+    @property
+    def desired_target(self) -> np.ndarray:
+        return self._pd
+
+    def nominal_target_jacobian(self) -> np.ndarray:
+        c, s = np.cos(0.2), np.sin(0.2)
+        return 0.7 * self.J @ self.A @ np.array([[c, -s], [s, c]])
+
+    def reset_plant(self, seed: int):
+        self.rng = np.random.default_rng(seed)
+        self.g = self.rng.normal(0, 10, self.n_g)
+        self.p = self.rng.normal(0, 10, self.n_p)
+        d = self.rng.uniform(15, 25) * np.array([np.cos(seed), np.sin(seed)])
+        self._pd = self.p + self.J @ self.A @ d
+        self.offset = np.zeros(2)
+        self.t = 0.0
+        return self._obs(), {"mode": "coupled"}
+
+    def apply(self, u):
+        u = np.asarray(u, float)
+        assert np.all(np.abs(u) <= self.u_max_mm + 1e-12)
+        dg = self.A @ u
+        self.g, self.p = self.g + dg, self.p + self.J @ dg
+        self.offset, self.t = self.offset + u, self.t + self.control_period_s
+        return self._obs(), {"mode": "coupled"}
+
+    def _obs(self) -> Observation:
+        n = self.noise
+        return Observation(
+            self.g + self.rng.normal(0, n, self.n_g),
+            self.p + self.rng.normal(0, n, self.n_p),
+            self.t,
+            self.offset.copy(),
+        )
+
+
+def make(name: str, plant: SyntheticPlant, seed: int = 0, **kw):
+    return make_baseline(
+        name,
+        CadetConfig(),
+        plant=plant,
+        n_g=plant.n_g,
+        n_p=plant.n_p,
+        m=2,
+        p_desired=plant.desired_target,
+        u_max_mm=plant.u_max_mm,
+        seed=seed,
+        **kw,
+    )
+
+
+def drive(ctrl, plant, cycles: int = 200):
+    obs, _ = plant.reset_plant(plant.seed)
+    kinds = []
+    for _ in range(cycles):
+        cmd = ctrl.step(obs)
+        kinds.append(cmd.kind)
+        assert np.all(np.abs(cmd.u) <= ctrl.u_max + 1e-12)
+        if ctrl.settled:
+            break
+        obs, _ = plant.apply(cmd.u)
+    return kinds, cmd
+
+
+@pytest.mark.parametrize("name", BASELINES)
+@pytest.mark.parametrize("seed", [1, 2])
+def test_each_baseline_converges_on_a_linear_plant(name, seed):
+    plant = SyntheticPlant()
+    plant.seed = seed
+    plant.reset_plant(seed)
+    ctrl = make(name, plant, seed)
+    kinds, cmd = drive(ctrl, plant)
+    assert ctrl.settled, f"{name} did not settle"
+    assert cmd.diagnostics["error"] <= 5.0
+    assert ctrl.probes == 0
+    assert kinds[:10] == ["probe"] * 10 and "task" in kinds and kinds[-1] == "hold"
+    assert cmd.diagnostics["entropy"] == 0.0  # no mode inference: certain "Coupled"
+
+
+def test_exploratory_moves_are_cadets_initial_probes():
+    """All methods start alike: the first N_0 moves equal CADeT's for the same seed."""
+    from cadet_ppl.controller import CadetController
+
+    plant = SyntheticPlant()
+    plant.seed = 5
+    obs, _ = plant.reset_plant(5)
+    kw = dict(
+        n_g=plant.n_g, n_p=plant.n_p, m=2, p_desired=plant.desired_target, u_max_mm=5.0, seed=5
+    )
+    cadet = CadetController(CadetConfig(), **kw)
+    base = make("jacobian_based", plant, 5)
+    for _ in range(10):
+        a, b = cadet.step(obs), base.step(obs)
+        np.testing.assert_array_equal(a.u, b.u)
+        obs, _ = plant.apply(a.u)
+
+
+def test_broyden_update_matches_direct_recomputation():
+    rng = np.random.default_rng(0)
+    J0 = rng.normal(size=(6, 3))
+    # α = 1: the secant condition Ĵ Δr = Δs holds exactly after each step
+    b = BroydenJacobian(J0, alpha=1.0)
+    for _ in range(5):
+        dr, ds = rng.normal(size=3), rng.normal(size=6)
+        b.update(dr, ds)
+        np.testing.assert_allclose(b.J @ dr, ds, atol=1e-9)
+    # orthogonal steps: the recursion equals the closed form Σ_k (Δs_k − J0 Δr_k) Δr_kᵀ/|Δr_k|²
+    Q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    b = BroydenJacobian(J0, alpha=0.5)
+    direct = J0.copy()
+    for k in range(3):
+        dr, ds = 2.0 * Q[:, k], rng.normal(size=6)
+        b.update(dr, ds)
+        direct += 0.5 * np.outer(ds - J0 @ dr, dr) / (dr @ dr)
+    np.testing.assert_allclose(b.J, direct, atol=1e-9)
+    # the least-squares initialisation is ΔS ΔR⁺
+    dR, J = rng.normal(size=(10, 2)), rng.normal(size=(6, 2))
+    np.testing.assert_allclose(least_squares_jacobian(dR, dR @ J.T), J, atol=1e-9)
+
+
+def test_jacobian_baseline_skips_zero_motion():
+    plant = SyntheticPlant()
+    plant.seed = 0
+    plant.reset_plant(0)
+    ctrl = make("jacobian_based", plant)
+    assert isinstance(ctrl, JacobianBasedController)
+    drive(ctrl, plant, cycles=12)
+    J = ctrl.jacobian.J.copy()
+    ctrl.observe((np.zeros(2), np.ones(8), np.ones(6), np.zeros(8), np.zeros(6)))
+    np.testing.assert_array_equal(ctrl.jacobian.J, J)
+
+
+@pytest.mark.parametrize("eviction", ["redundant", "oldest"])
+def test_fogpr_inverse_updates_match_direct_inverse(eviction):
+    rng = np.random.default_rng(3)
+    gp = GPActiveSet(
+        lengthscale=1.5,
+        signal_var=2.0,
+        linear_var=0.3,
+        noise_var=0.1,
+        capacity=8,
+        eviction=eviction,
+    )
+    for k in range(40):
+        gp.add(rng.normal(size=4), rng.normal(size=2))
+        np.testing.assert_allclose(gp.Q, gp.gram_inverse_direct(), atol=1e-9, rtol=0)
+        if k % 7 == 6:
+            gp.remove(int(rng.integers(len(gp))))
+            np.testing.assert_allclose(gp.Q, gp.gram_inverse_direct(), atol=1e-9, rtol=0)
+    assert len(gp) <= 8 and gp.n_removed > 0
+    # the mean equals the direct posterior mean; its gradient equals finite differences
+    x = rng.normal(size=4)
+    K = gp.kernel(gp.X, gp.X) + gp.noise_var * np.eye(len(gp))
+    np.testing.assert_allclose(
+        gp.mean(x), gp.kernel(gp.X, x[None])[:, 0] @ np.linalg.solve(K, gp.Y), atol=1e-9
+    )
+    h = 1e-6
+    fd = np.column_stack([(gp.mean(x + h * e) - gp.mean(x - h * e)) / (2 * h) for e in np.eye(4)])
+    np.testing.assert_allclose(gp.mean_gradient(x), fd, atol=1e-6)
+
+
+def test_fogpr_removes_the_most_redundant_point_and_keeps_the_newest():
+    gp = GPActiveSet(lengthscale=1.0, capacity=3)
+    for x in ([0.0], [5.0], [5.01], [10.0]):
+        gp.add(np.array(x), np.array([1.0]))
+    np.testing.assert_allclose(np.sort(gp.X[:, 0]), [0.0, 5.01, 10.0])  # 5.0 (older twin) gone
+    gp.add(np.array([10.0]), np.array([1.0]))  # the newest is never the victim
+    assert 10.0 in gp.X[-1]
+
+
+def test_make_baseline_rejects_bad_input():
+    plant = SyntheticPlant()
+    plant.reset_plant(0)
+    with pytest.raises(ValueError, match="unknown baseline"):
+        make("nope", plant)
+    with pytest.raises(ValueError, match="plant"):
+        make_baseline(
+            "fem_based", CadetConfig(), plant=None, n_g=8, n_p=6, m=2, p_desired=np.zeros(6)
+        )
+    with pytest.raises(ValueError, match="p_desired"):
+        make_baseline("online_gpr", CadetConfig(), n_g=8, n_p=6, m=2, p_desired=np.zeros(5))
+
+
+def test_saturation_keeps_direction_and_workspace():
+    u = saturate(np.array([10.0, -2.0]), 5.0)
+    np.testing.assert_allclose(u, [5.0, -1.0])
+    np.testing.assert_allclose(
+        keep_in_workspace(np.array([3.0, 3.0]), np.array([39.0, 0.0]), 40.0), [1.0, 3.0]
+    )
+
+
+finite = st.floats(-1e4, 1e4, allow_nan=False)
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    name=st.sampled_from(BASELINES),
+    seed=st.integers(0, 2**16),
+    steps=st.lists(
+        st.tuples(
+            st.lists(finite, min_size=8, max_size=8),
+            st.lists(finite, min_size=6, max_size=6),
+            st.lists(st.floats(-40, 40), min_size=2, max_size=2),
+        ),
+        min_size=12,
+        max_size=30,
+    ),
+)
+def test_never_exceeds_u_max_or_the_workspace(name, seed, steps):
+    plant = SyntheticPlant()
+    plant.reset_plant(seed)
+    ctrl = make(name, plant, seed)
+    for g, p, off in steps:
+        cmd = ctrl.step(Observation(np.array(g), np.array(p), 0.0, np.array(off)))
+        assert np.all(np.isfinite(cmd.u))
+        assert np.max(np.abs(cmd.u)) <= ctrl.u_max + 1e-12
+        if cmd.kind == "task":
+            assert np.all(np.abs(np.array(off) + cmd.u) <= 40.0 + 1e-9)
+
+
+def test_nonfinite_observation_holds():
+    plant = SyntheticPlant()
+    plant.reset_plant(0)
+    ctrl = make("gp_wrm", plant)
+    g = np.full(8, np.nan)
+    cmd = ctrl.step(Observation(g, np.zeros(6), 0.0, np.zeros(2)))
+    assert cmd.kind == "hold" and np.all(cmd.u == 0)

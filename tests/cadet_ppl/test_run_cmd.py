@@ -1,0 +1,37 @@
+"""`cadet run`: the main job, its trial directory and its errors."""
+
+import numpy as np
+
+from cadet_ppl.cli import main
+from cadet_ppl.trial_log import load_trial
+
+KEYS = ("scenario", "seed", "true_mode", "identified_mode", "probes", "initial_error_mm",
+        "final_error_mm", "settled", "cycles", "sim_time_s")
+
+
+def test_run_writes_a_loadable_trial(tmp_path, capsys):
+    out = tmp_path / "trial"
+    assert main(["run", "--seed", "10001", "--planner", "osqp", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "true mode coupled" in text and "t=" in text
+    log = load_trial(out)
+    for k in KEYS:
+        assert k in log.summary
+    assert log.summary["identified_mode"] == "coupled"
+    assert log.summary["final_error_mm"] < log.summary["initial_error_mm"]
+    assert len(log) == log.summary["cycles"]
+    assert log["scene_nodes"].ndim == 3 and log["p_desired"].shape == (12,)
+    assert np.all(np.abs(log["u"]) <= 5.0)
+    assert log.scene is not None
+
+
+def test_run_bad_input(tmp_path, capsys):
+    out = tmp_path / "x"
+    assert main(["run", "--scenario", "liver", "--out", str(out)]) == 2
+    assert "liver" in capsys.readouterr().err
+    assert not out.exists()
+    bad = tmp_path / "c.toml"
+    bad.write_text("[controller]\nlambda_b = 2.0\n")
+    assert main(["run", "--config", str(bad), "--out", str(out)]) == 2
+    assert "lambda_b" in capsys.readouterr().err
+    assert not out.exists()
