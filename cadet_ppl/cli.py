@@ -31,6 +31,8 @@ COMMANDS: dict[tuple[str, ...], tuple[str, str]] = {
     ("view",): ("viz.cli:main", "replay a trial directory in the browser"),
     ("dvrk", "run"): ("cadet_ppl.dvrk.cli:run_main", "run CADeT on a dVRK"),
     ("dvrk", "fake"): ("cadet_ppl.dvrk.cli:fake_main", "a protocol-faithful fake streamer"),
+    ("demo", "inference"): ("cadet_ppl.demo_inference:main",
+                            "belief updates with probes on data sampled from the SCM"),
     ("calibrate",): ("cadet_ppl.calibration:main", "infer λ_b, R_noise, switch rate from logs"),
     ("smooth",): ("cadet_ppl.smoothing:main", "offline mode smoothing of a trial log"),
 }
