@@ -50,8 +50,10 @@ def print_table(rows: Iterable[dict]) -> None:
     print(f"{'name':<28} {'params':<34} {'p50_us':>10} {'p99_us':>10} {'samples':>8}")
     for r in rows:
         params = ",".join(f"{k}={v}" for k, v in r["params"].items())
-        print(f"{r['name']:<28} {params:<34} {r['p50_us']:>10.1f} {r['p99_us']:>10.1f} "
-              f"{r['samples']:>8d}")
+        print(
+            f"{r['name']:<28} {params:<34} {r['p50_us']:>10.1f} {r['p99_us']:>10.1f} "
+            f"{r['samples']:>8d}"
+        )
 
 
 def write_json(rows: Iterable[dict], path: str | Path | None, **top: Any) -> None:

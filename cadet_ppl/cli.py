@@ -17,12 +17,18 @@ import sys
 COMMANDS: dict[tuple[str, ...], tuple[str, str]] = {
     ("run",): ("cadet_ppl.run_cmd:main", "run one simulated trial (the main job)"),
     ("eval", "modes"): ("cadet_ppl.experiments.modes:main", "mode-identification tables"),
-    ("eval", "manipulation"): ("cadet_ppl.experiments.manipulation:main",
-                               "component ablations (§VII-F)"),
-    ("eval", "baselines"): ("cadet_ppl.experiments.baselines_eval:main",
-                            "comparison with existing methods (§VII-G)"),
-    ("eval", "robustness"): ("cadet_ppl.experiments.robustness:main",
-                             "GP contamination, reachability, mode switches"),
+    ("eval", "manipulation"): (
+        "cadet_ppl.experiments.manipulation:main",
+        "component ablations (§VII-F)",
+    ),
+    ("eval", "baselines"): (
+        "cadet_ppl.experiments.baselines_eval:main",
+        "comparison with existing methods (§VII-G)",
+    ),
+    ("eval", "robustness"): (
+        "cadet_ppl.experiments.robustness:main",
+        "GP contamination, reachability, mode switches",
+    ),
     ("eval", "all"): ("cadet_ppl.experiments.all_eval:main", "every simulated table and figure"),
     ("bench", "inference"): ("cadet_ppl.bench_inference:main", "belief, EIG and GP timings"),
     ("bench", "mpc"): ("ocp.bench:main", "MPC backend timings"),
@@ -31,8 +37,10 @@ COMMANDS: dict[tuple[str, ...], tuple[str, str]] = {
     ("view",): ("viz.cli:main", "replay a trial directory in the browser"),
     ("dvrk", "run"): ("cadet_ppl.dvrk.cli:run_main", "run CADeT on a dVRK"),
     ("dvrk", "fake"): ("cadet_ppl.dvrk.cli:fake_main", "a protocol-faithful fake streamer"),
-    ("demo", "inference"): ("cadet_ppl.demo_inference:main",
-                            "belief updates with probes on data sampled from the SCM"),
+    ("demo", "inference"): (
+        "cadet_ppl.demo_inference:main",
+        "belief updates with probes on data sampled from the SCM",
+    ),
     ("calibrate",): ("cadet_ppl.calibration:main", "infer λ_b, R_noise, switch rate from logs"),
     ("smooth",): ("cadet_ppl.smoothing:main", "offline mode smoothing of a trial log"),
 }

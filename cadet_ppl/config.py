@@ -18,7 +18,13 @@ from typing import Any
 POLICIES = ("eig", "mi", "random", "none")
 BELIEF_BACKENDS = ("compiled", "pyro")
 PLANNER_BACKENDS = ("ipopt", "osqp", "codegen")
-VARIANTS = ("full", "no_mode_conditioning", "hard_mode_mpc", "jacobian_coupling", "direct_gp_update")
+VARIANTS = (
+    "full",
+    "no_mode_conditioning",
+    "hard_mode_mpc",
+    "jacobian_coupling",
+    "direct_gp_update",
+)
 
 
 @dataclass(frozen=True)
@@ -90,14 +96,28 @@ def _check_config(c: CadetConfig) -> None:
     def bad(name: str, expected: str) -> ValueError:
         return ValueError(f"CadetConfig.{name}={getattr(c, name)!r}: expected {expected}")
 
-    for name in ("entropy_threshold", "probe_magnitude_mm", "settle_error_mm",
-                 "settle_command_mm", "target_noise_mm", "control_weight", "u_max_mm",
-                 "workspace_mm"):
+    for name in (
+        "entropy_threshold",
+        "probe_magnitude_mm",
+        "settle_error_mm",
+        "settle_command_mm",
+        "target_noise_mm",
+        "control_weight",
+        "u_max_mm",
+        "workspace_mm",
+    ):
         v = getattr(c, name)
         if not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
             raise bad(name, "a finite number > 0")
-    for name in ("n_initial_probes", "jacobian_window", "gp_gate_count", "n_candidates",
-                 "settle_cycles", "horizon", "max_cycles"):
+    for name in (
+        "n_initial_probes",
+        "jacobian_window",
+        "gp_gate_count",
+        "n_candidates",
+        "settle_cycles",
+        "horizon",
+        "max_cycles",
+    ):
         v = getattr(c, name)
         if not isinstance(v, int) or isinstance(v, bool) or v < 1:
             raise bad(name, "an integer >= 1")

@@ -82,9 +82,18 @@ class CadetController:
         seed: the trial seed; all of the controller's randomness flows from it.
     """
 
-    def __init__(self, config: CadetConfig, *, n_g: int, n_p: int, m: int,
-                 p_desired: Array, u_max_mm: float | None = None, seed: int = 0,
-                 planner: Any | None = None) -> None:
+    def __init__(
+        self,
+        config: CadetConfig,
+        *,
+        n_g: int,
+        n_p: int,
+        m: int,
+        p_desired: Array,
+        u_max_mm: float | None = None,
+        seed: int = 0,
+        planner: Any | None = None,
+    ) -> None:
         p_desired = np.asarray(p_desired, dtype=float)
         if p_desired.shape != (n_p,) or not np.all(np.isfinite(p_desired)):
             raise ValueError(f"p_desired: expected a finite array of shape ({n_p},)")
@@ -100,8 +109,9 @@ class CadetController:
         self.rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0xCADE7]))
         self._planner = planner
         self.R = np.eye(self.n_p) * config.target_noise_mm**2
-        self.belief = ModeBelief(None, backend=config.belief_backend,
-                                 transition_epsilon=config.transition_epsilon)
+        self.belief = ModeBelief(
+            None, backend=config.belief_backend, transition_epsilon=config.transition_epsilon
+        )
         self.gp = AdhesionJacobianGP(self.n_g, self.n_p, window=config.jacobian_window)
         self.gate = CoupledGate(config.gp_gate_belief, config.gp_gate_count)
         self.buffer: list[tuple[Array, Array, Array, Array]] = []  # (u, Δg, Δp, g_prev)
@@ -115,7 +125,7 @@ class CadetController:
         self.settled = False
         self.n_lost = 0
         self.cycle = 0
-        self.probes = 0          # probes after the N_0 initial ones
+        self.probes = 0  # probes after the N_0 initial ones
         self._prev: Observation | None = None
         self._last_u = np.zeros(self.m)
         self._initial_dir: Array | None = None
@@ -127,8 +137,9 @@ class CadetController:
         if self._planner is None:
             from ocp import make_planner
 
-            self._planner = make_planner(self.config.planner, n_p=self.n_p, m=self.m,
-                                         horizon=self.config.horizon)
+            self._planner = make_planner(
+                self.config.planner, n_p=self.n_p, m=self.m, horizon=self.config.horizon
+            )
         return self._planner
 
     # --------------------------------------------------------------------- step
@@ -137,28 +148,39 @@ class CadetController:
         g = np.asarray(obs.proxy_features, dtype=float)
         p = np.asarray(obs.target_features, dtype=float)
         if g.shape != (self.n_g,) or p.shape != (self.n_p,):
-            raise ValueError(f"observation: expected proxy ({self.n_g},) and target "
-                             f"({self.n_p},) features, got {g.shape} and {p.shape}")
+            raise ValueError(
+                f"observation: expected proxy ({self.n_g},) and target "
+                f"({self.n_p},) features, got {g.shape} and {p.shape}"
+            )
         self.cycle += 1
         if not (np.all(np.abs(g) < MAX_FEATURE_MM) and np.all(np.abs(p) < MAX_FEATURE_MM)):
             self.n_lost += 1
             self._prev = None  # the next response is not attributable to one command
             self._last_u = np.zeros(self.m)
-            return self._emit(np.zeros(self.m), KIND_HOLD, p, status="lost_features"
-                              if self.n_lost >= MAX_LOST_CYCLES else "skipped_nonfinite")
+            return self._emit(
+                np.zeros(self.m),
+                KIND_HOLD,
+                p,
+                status="lost_features" if self.n_lost >= MAX_LOST_CYCLES else "skipped_nonfinite",
+            )
         self.n_lost = 0
         if self._prev is not None:
-            self._digest(self._last_u, g - self._prev.proxy_features,
-                         p - self._prev.target_features, self._prev.proxy_features)
-        self._prev = Observation(g.copy(), p.copy(), obs.time_s,
-                                 np.asarray(obs.grasp_offset_mm, dtype=float).copy())
+            self._digest(
+                self._last_u,
+                g - self._prev.proxy_features,
+                p - self._prev.target_features,
+                self._prev.proxy_features,
+            )
+        self._prev = Observation(
+            g.copy(), p.copy(), obs.time_s, np.asarray(obs.grasp_offset_mm, dtype=float).copy()
+        )
         if self.settled:
             cmd = self._emit(np.zeros(self.m), KIND_HOLD, p, status="settled")
         elif self.q_n == 0:
-            cmd = self._emit(self._initial_probe(obs.grasp_offset_mm), KIND_PROBE, p,
-                             status="initial")
-        elif self.belief.entropy() > self.config.entropy_threshold and \
-                self.config.policy != "none":
+            cmd = self._emit(
+                self._initial_probe(obs.grasp_offset_mm), KIND_PROBE, p, status="initial"
+            )
+        elif self.belief.entropy() > self.config.entropy_threshold and self.config.policy != "none":
             cmd = self._probe(g, p, obs.grasp_offset_mm)
         else:
             cmd = self._task(g, p, obs.grasp_offset_mm)
@@ -207,14 +229,18 @@ class CadetController:
             return
         self.likelihood = CompiledLikelihood(proxy, self.R)
         self.belief.set_likelihood(self.likelihood)
-        self.prober = Prober(self.likelihood, n_candidates=self.config.n_candidates,
-                             magnitude=self.config.probe_magnitude_mm,
-                             policy="eig" if self.config.policy == "none" else self.config.policy,
-                             rng=self.rng)
+        self.prober = Prober(
+            self.likelihood,
+            n_candidates=self.config.n_candidates,
+            magnitude=self.config.probe_magnitude_mm,
+            policy="eig" if self.config.policy == "none" else self.config.policy,
+            rng=self.rng,
+        )
         self.proxy_jacobian = BroydenJacobian(proxy.A_n, alpha=self.config.broyden_alpha)
         if self.config.variant == "jacobian_coupling":
-            self.adhesion_jacobian = BroydenJacobian(np.zeros((self.n_p, self.n_g)),
-                                                     alpha=self.config.broyden_alpha)
+            self.adhesion_jacobian = BroydenJacobian(
+                np.zeros((self.n_p, self.n_g)), alpha=self.config.broyden_alpha
+            )
         for u, dg, dp, g_prev in self.buffer:
             mu_J, var_J = self._coupling(g_prev)
             self.belief.update(u, dg, dp, mu_J, var_J)
@@ -268,9 +294,8 @@ class CadetController:
         """Information-guided probe ⟂ the task direction (eq. eig_action)."""
         assert self.prober is not None
         M, _ = self._task_jacobian(g)
-        task_dir = M.T @ (self.p_desired - p)
-        if not np.linalg.norm(task_dir) > 1e-9:
-            task_dir = None
+        grad = M.T @ (self.p_desired - p)
+        task_dir = grad if np.linalg.norm(grad) > 1e-9 else None
         mu_J, var_J = self._coupling(g)
         choice = self.prober.select(self.belief.probs, mu_J, var_J, task_dir)
         u = np.asarray(choice.u, dtype=float)
@@ -287,10 +312,16 @@ class CadetController:
         from ocp import MPCProblem
 
         M, w = self._task_jacobian(g)
-        problem = MPCProblem(p_t=p, p_d=self.p_desired, M=M,
-                             offset=np.asarray(offset, dtype=float),
-                             q_weight=1.0, r_weight=self.config.control_weight,
-                             u_max=self.u_max, workspace=self.config.workspace_mm)
+        problem = MPCProblem(
+            p_t=p,
+            p_d=self.p_desired,
+            M=M,
+            offset=np.asarray(offset, dtype=float),
+            q_weight=1.0,
+            r_weight=self.config.control_weight,
+            u_max=self.u_max,
+            workspace=self.config.workspace_mm,
+        )
         res = self.planner.solve(problem)
         u = np.asarray(res.u0, dtype=float)
         e = shape_error(p, self.p_desired)
@@ -301,14 +332,20 @@ class CadetController:
             self.n_settle = 0
         if self.n_settle >= c.settle_cycles:
             self.settled = True
-            return self._emit(np.zeros(self.m), KIND_HOLD, p, status="settled",
-                              backend=res.backend)
-        return self._emit(u, KIND_TASK, p, status=str(res.status), backend=res.backend,
-                          weight=w)
+            return self._emit(np.zeros(self.m), KIND_HOLD, p, status="settled", backend=res.backend)
+        return self._emit(u, KIND_TASK, p, status=str(res.status), backend=res.backend, weight=w)
 
-    def _emit(self, u: Array, kind: str, p: Array, *, status: str = "",
-              backend: str | None = None, score: float = math.nan,
-              weight: float = math.nan) -> Command:
+    def _emit(
+        self,
+        u: Array,
+        kind: str,
+        p: Array,
+        *,
+        status: str = "",
+        backend: str | None = None,
+        score: float = math.nan,
+        weight: float = math.nan,
+    ) -> Command:
         """Clip to the box |u|∞ ≤ u_max (the last guard) and attach diagnostics."""
         u = np.asarray(u, dtype=float)
         if not np.all(np.isfinite(u)):

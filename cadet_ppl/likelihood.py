@@ -107,19 +107,22 @@ class CompiledLikelihood:
             # target factor for τ = 0, 2: N(Δp; 0, R) with diagonal R
             lp_null = -0.5 * (float((dp * dp) @ self._inv_r_diag) + self._const_R)
             v = self._r_diag + gp_diag
-            lp1 = -0.5 * (float(np.sum(resid * resid / v)) + float(np.sum(np.log(v)))
-                          + self.n_p * LOG_2PI)
+            lp1 = -0.5 * (
+                float(np.sum(resid * resid / v)) + float(np.sum(np.log(v))) + self.n_p * LOG_2PI
+            )
         else:
             zp = self._W_R @ dp
             lp_null = -0.5 * (float(zp @ zp) + self._const_R)
             L1 = np.linalg.cholesky(self.R + np.diag(gp_diag))
             z1 = np.linalg.solve(L1, resid)
-            lp1 = -0.5 * (float(z1 @ z1) + 2.0 * float(np.sum(np.log(np.diag(L1))))
-                          + self.n_p * LOG_2PI)
+            lp1 = -0.5 * (
+                float(z1 @ z1) + 2.0 * float(np.sum(np.log(np.diag(L1)))) + self.n_p * LOG_2PI
+            )
         return np.array([lg0 + lp_null, lg0 + lp1, lg2 + lp_null])
 
-    def log_likelihoods_batch(self, u: Array, dg: Array, dp: Array, mu_J: Array,
-                              var_J: Array) -> Array:
+    def log_likelihoods_batch(
+        self, u: Array, dg: Array, dp: Array, mu_J: Array, var_J: Array
+    ) -> Array:
         """Per-mode log-likelihoods for N observations at once, shape (N, 3).
 
         ``u`` (N, m), ``dg`` (N, n_g), ``dp`` (N, n_p); ``mu_J``/``var_J`` either
@@ -148,9 +151,11 @@ class CompiledLikelihood:
         cov1 = self.R + gp_diag[:, :, None] * np.eye(self.n_p)
         L1 = np.linalg.cholesky(cov1)
         z1 = np.linalg.solve(L1, resid[:, :, None])[:, :, 0]
-        lp1 = -0.5 * (np.sum(z1 * z1, axis=1)
-                      + 2.0 * np.sum(np.log(np.diagonal(L1, axis1=1, axis2=2)), axis=1)
-                      + self.n_p * LOG_2PI)
+        lp1 = -0.5 * (
+            np.sum(z1 * z1, axis=1)
+            + 2.0 * np.sum(np.log(np.diagonal(L1, axis1=1, axis2=2)), axis=1)
+            + self.n_p * LOG_2PI
+        )
         return np.stack([lg0 + lp_null, lg0 + lp1, lg2 + lp_null], axis=1)
 
     def predictive_moments(self, u: Array, mu_J: Array, var_J: Array) -> tuple[Array, Array]:

@@ -31,9 +31,17 @@ class LinearPlant:
     u_max_mm = 5.0
     control_period_s = 0.1
 
-    def __init__(self, mode: str = "coupled", seed: int = 0, *, noise_mm: float = 0.05,
-                 block_attenuation: float = 0.5, block_distance_mm: float = 4.0,
-                 n_g: int = 12, n_p: int = 8) -> None:
+    def __init__(
+        self,
+        mode: str = "coupled",
+        seed: int = 0,
+        *,
+        noise_mm: float = 0.05,
+        block_attenuation: float = 0.5,
+        block_distance_mm: float = 4.0,
+        n_g: int = 12,
+        n_p: int = 8,
+    ) -> None:
         if mode not in ("decoupled", "coupled", "blocked"):
             raise ValueError(f"mode={mode!r}: expected decoupled, coupled or blocked")
         self.mode = mode
@@ -95,9 +103,12 @@ class LinearPlant:
 
     def _obs(self) -> Observation:
         n = self.noise_mm
-        return Observation(self.g + self.rng.normal(0, n, self.g.shape),
-                           self.p + self.rng.normal(0, n, self.p.shape), self.t,
-                           self.offset.copy())
+        return Observation(
+            self.g + self.rng.normal(0, n, self.g.shape),
+            self.p + self.rng.normal(0, n, self.p.shape),
+            self.t,
+            self.offset.copy(),
+        )
 
     def _info(self, dtr: float) -> dict[str, Any]:
         mode = self.mode

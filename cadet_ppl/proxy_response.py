@@ -169,5 +169,10 @@ def fit_proxy_response(
         w, V = np.linalg.eigh(S)
         S = (V * np.maximum(w, variance_floor)) @ V.T
         S = 0.5 * (S + S.T)
-    return ProxyResponse(A_n=A_n, Sigma_n=S, lambda_b=float(lambda_b), shrinkage=intensity,
-                         n_pairs=n)
+    return ProxyResponse(
+        A_n=np.asarray(A_n, dtype=np.float64),
+        Sigma_n=S,
+        lambda_b=float(lambda_b),
+        shrinkage=intensity,
+        n_pairs=n,
+    )

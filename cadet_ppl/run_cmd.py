@@ -16,13 +16,24 @@ MODE_CHOICES = ("decoupled", "coupled", "blocked")
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="cadet run", description=__doc__)
-    ap.add_argument("--scenario", default="pancreas",
-                    help="pancreas | mesentery | PATH.toml (default: pancreas)")
-    ap.add_argument("--mode", default="coupled", choices=MODE_CHOICES,
-                    help="true transmission mode of the simulated scene (default: coupled)")
+    ap.add_argument(
+        "--scenario",
+        default="pancreas",
+        help="pancreas | mesentery | PATH.toml (default: pancreas)",
+    )
+    ap.add_argument(
+        "--mode",
+        default="coupled",
+        choices=MODE_CHOICES,
+        help="true transmission mode of the simulated scene (default: coupled)",
+    )
     ap.add_argument("--seed", type=int, default=0, help="trial seed (default 0)")
-    ap.add_argument("--policy", default=None, choices=POLICIES,
-                    help="probe selection (default: eig, the paper's)")
+    ap.add_argument(
+        "--policy",
+        default=None,
+        choices=POLICIES,
+        help="probe selection (default: eig, the paper's)",
+    )
     ap.add_argument("--config", default=None, help="controller TOML ([controller] table)")
     ap.add_argument("--lambda-b", type=float, default=None, help="λ_b (default 0.4)")
     ap.add_argument("--planner", default=None, choices=("ipopt", "osqp", "codegen"))
@@ -50,9 +61,11 @@ def make_config(args: argparse.Namespace) -> CadetConfig:
 def _line(row: dict[str, Any]) -> str:
     b = row["belief"]
     kind = ("probe", "task", "hold")[int(row["kind"])]
-    return (f"t={row['t']:6.1f}s {kind:<5} b=[D {b[0]:.2f} C {b[1]:.2f} B {b[2]:.2f}] "
-            f"H={row['entropy']:.3f} e={row['error']:6.2f}mm |u|="
-            f"{float((row['u'] ** 2).sum()) ** 0.5:4.2f}")
+    return (
+        f"t={row['t']:6.1f}s {kind:<5} b=[D {b[0]:.2f} C {b[1]:.2f} B {b[2]:.2f}] "
+        f"H={row['entropy']:.3f} e={row['error']:6.2f}mm |u|="
+        f"{float((row['u'] ** 2).sum()) ** 0.5:4.2f}"
+    )
 
 
 def main(argv: list[str]) -> int:
@@ -64,9 +77,15 @@ def main(argv: list[str]) -> int:
     from cadet_ppl.experiments.trial import TrialSpec, make_plant, run_trial
 
     cfg = make_config(args)
-    spec = TrialSpec(scenario=args.scenario, mode=args.mode, seed=args.seed, config=cfg,
-                     max_cycles=args.max_cycles, early_stop=True,
-                     record_scene=bool(args.out or args.view))
+    spec = TrialSpec(
+        scenario=args.scenario,
+        mode=args.mode,
+        seed=args.seed,
+        config=cfg,
+        max_cycles=args.max_cycles,
+        early_stop=True,
+        record_scene=bool(args.out or args.view),
+    )
     plant = make_plant(spec)  # validates the scenario before anything is written
     viewer = None
     if args.view:
@@ -112,9 +131,13 @@ def print_summary(s: dict[str, Any]) -> None:
     ok = "correct" if s["identified_mode"] == s["true_mode"] else "WRONG"
     print("-" * 72)
     print(f"scenario {s['scenario']}  seed {s['seed']}  policy {s['policy']}")
-    print(f"true mode {s['true_mode']}  identified {s['identified_mode']} ({ok})  "
-          f"probes {s['probes']} (+{s['config']['n_initial_probes']} initial)")
-    print(f"error {s['initial_error_mm']:.2f} mm -> {s['final_error_mm']:.2f} mm  "
-          f"settled {s['settled']}  cycles {s['cycles']}  sim {s['sim_time_s']:.1f} s  "
-          f"wall {s['wall_time_s']:.1f} s")
+    print(
+        f"true mode {s['true_mode']}  identified {s['identified_mode']} ({ok})  "
+        f"probes {s['probes']} (+{s['config']['n_initial_probes']} initial)"
+    )
+    print(
+        f"error {s['initial_error_mm']:.2f} mm -> {s['final_error_mm']:.2f} mm  "
+        f"settled {s['settled']}  cycles {s['cycles']}  sim {s['sim_time_s']:.1f} s  "
+        f"wall {s['wall_time_s']:.1f} s"
+    )
     sys.stdout.flush()

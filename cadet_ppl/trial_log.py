@@ -89,9 +89,13 @@ class TrialRecorder:
             cols[k] = np.asarray(vals)
         return cols
 
-    def write(self, out_dir: str | Path, summary: dict[str, Any],
-              scene: dict[str, Any] | None = None,
-              extra_arrays: dict[str, NDArray[Any]] | None = None) -> Path:
+    def write(
+        self,
+        out_dir: str | Path,
+        summary: dict[str, Any],
+        scene: dict[str, Any] | None = None,
+        extra_arrays: dict[str, NDArray[Any]] | None = None,
+    ) -> Path:
         """Write ``summary.json``, ``cycles.npz`` (and ``scene.json``) into ``out_dir``.
 
         Files are written to temporaries and renamed, so an interrupted write
@@ -103,7 +107,7 @@ class TrialRecorder:
         cols.update(extra_arrays or {})
         tmp = out / "cycles.npz.tmp"
         with open(tmp, "wb") as fh:
-            np.savez_compressed(fh, **cols)
+            np.savez_compressed(fh, **cols)  # type: ignore[arg-type]
         tmp.replace(out / "cycles.npz")
         if scene is not None:
             _write_json(out / "scene.json", scene)

@@ -12,6 +12,9 @@ def test_help_and_unknown(capsys):
 
 
 def test_help_does_not_import_torch():
-    code = "import sys; from cadet_ppl.cli import main; main(['--help']); print('torch' in sys.modules)"
+    code = (
+        "import sys; from cadet_ppl.cli import main; main(['--help']); "
+        "print('torch' in sys.modules)"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip().endswith("False")

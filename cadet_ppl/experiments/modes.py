@@ -18,24 +18,57 @@ import numpy as np
 
 from cadet_ppl.config import POLICIES, CadetConfig
 from cadet_ppl.experiments.report import (
-    fmt_ms, fmt_pair, mean_sd, paper_reference, pct, write_csv_atomic, write_json_atomic,
+    fmt_ms,
+    fmt_pair,
+    mean_sd,
+    paper_reference,
+    pct,
+    write_csv_atomic,
+    write_json_atomic,
     write_text_atomic,
 )
 from cadet_ppl.experiments.suite import run_suite
 from cadet_ppl.experiments.trial import TrialSpec
 from cadet_ppl.trial_log import MODES
 
-TRIAL_COLUMNS = ["key", "true_mode", "identified_mode", "final_map_mode", "final_entropy",
-                 "probes", "belief_conv_time_s", "initial_error_mm", "final_error_mm",
-                 "settled", "cycles", "engaged_cycles", "seed", "policy", "lambda_b"]
+TRIAL_COLUMNS = [
+    "key",
+    "true_mode",
+    "identified_mode",
+    "final_map_mode",
+    "final_entropy",
+    "probes",
+    "belief_conv_time_s",
+    "initial_error_mm",
+    "final_error_mm",
+    "settled",
+    "cycles",
+    "engaged_cycles",
+    "seed",
+    "policy",
+    "lambda_b",
+]
 
 
-def mode_specs(trials_per_mode: int, seed_offset: int, config: CadetConfig,
-               scenario: str = "pancreas", max_cycles: int | None = None) -> list[TrialSpec]:
+def mode_specs(
+    trials_per_mode: int,
+    seed_offset: int,
+    config: CadetConfig,
+    scenario: str = "pancreas",
+    max_cycles: int | None = None,
+) -> list[TrialSpec]:
     """The randomised trials of one suite: ``trials_per_mode`` seeds per mode."""
-    return [TrialSpec(scenario=scenario, mode=mode, seed=seed_offset + 1000 * k + i,
-                      config=config, max_cycles=max_cycles)
-            for k, mode in enumerate(MODES) for i in range(trials_per_mode)]
+    return [
+        TrialSpec(
+            scenario=scenario,
+            mode=mode,
+            seed=seed_offset + 1000 * k + i,
+            config=config,
+            max_cycles=max_cycles,
+        )
+        for k, mode in enumerate(MODES)
+        for i in range(trials_per_mode)
+    ]
 
 
 def aggregate(results: list[dict[str, Any]], config: CadetConfig) -> dict[str, Any]:
@@ -48,22 +81,30 @@ def aggregate(results: list[dict[str, Any]], config: CadetConfig) -> dict[str, A
     norm = np.divide(mat, rows, out=np.zeros_like(mat), where=rows > 0)
     n = len(results)
     blocked = [r for r in results if r["true_mode"] == "blocked"]
-    undecided = [r for r in blocked if r["identified_mode"] != "blocked"
-                 and (r["identified_mode"] == "decoupled"
-                      or r["final_entropy"] > config.entropy_threshold)]
+    undecided = [
+        r
+        for r in blocked
+        if r["identified_mode"] != "blocked"
+        and (r["identified_mode"] == "decoupled" or r["final_entropy"] > config.entropy_threshold)
+    ]
     return {
-        "policy": config.policy, "lambda_b": config.lambda_b, "trials": n,
+        "policy": config.policy,
+        "lambda_b": config.lambda_b,
+        "trials": n,
         "accuracy": float(np.trace(mat) / n) if n else None,
         "blocked_recall": float(norm[2, 2]) if blocked else None,
         "blocked_to_decoupled": float(norm[2, 0]) if blocked else None,
         "blocked_decoupled_or_undecided": len(undecided) / len(blocked) if blocked else None,
         "confusion": {"labels": labels, "matrix": norm.tolist(), "counts": mat.tolist()},
         "belief_conv_time_s": mean_sd([r["belief_conv_time_s"] for r in results]),
-        "belief_conv_time_by_mode": {m: mean_sd([r["belief_conv_time_s"] for r in results
-                                                 if r["true_mode"] == m]) for m in labels},
+        "belief_conv_time_by_mode": {
+            m: mean_sd([r["belief_conv_time_s"] for r in results if r["true_mode"] == m])
+            for m in labels
+        },
         "probe_count": mean_sd([float(r["probes"]) for r in results]),
-        "final_entropy_by_mode": {m: mean_sd([r["final_entropy"] for r in results
-                                              if r["true_mode"] == m]) for m in labels},
+        "final_entropy_by_mode": {
+            m: mean_sd([r["final_entropy"] for r in results if r["true_mode"] == m]) for m in labels
+        },
     }
 
 
@@ -76,8 +117,11 @@ def entropy_curves(results: list[dict[str, Any]]) -> dict[str, Any]:
             continue
         n = max(len(c) for c in curves)
         arr = np.array([c + [c[-1]] * (n - len(c)) for c in curves])
-        out[m] = {"t": (np.arange(n) * 0.1).tolist(), "mean": arr.mean(0).tolist(),
-                  "sd": arr.std(0).tolist()}
+        out[m] = {
+            "t": (np.arange(n) * 0.1).tolist(),
+            "mean": arr.mean(0).tolist(),
+            "sd": arr.std(0).tolist(),
+        }
     return out
 
 
@@ -116,11 +160,18 @@ def run(args: argparse.Namespace, base: CadetConfig | None = None) -> dict[str, 
             cfg = base.replace(policy=policy, lambda_b=lb)
             tag = f"{policy}_lb{lb:g}"
             t0 = time.perf_counter()
-            specs = mode_specs(args.trials_per_mode, args.seed_offset, cfg, args.scenario,
-                               args.max_cycles)
-            results = run_suite(specs, out=out, tag=tag, workers=args.workers,
-                                executor=args.executor, ray_address=args.ray_address,
-                                progress=not args.no_progress)
+            specs = mode_specs(
+                args.trials_per_mode, args.seed_offset, cfg, args.scenario, args.max_cycles
+            )
+            results = run_suite(
+                specs,
+                out=out,
+                tag=tag,
+                workers=args.workers,
+                executor=args.executor,
+                ray_address=args.ray_address,
+                progress=not args.no_progress,
+            )
             summary = aggregate(results, cfg)
             summary["wall_time_s"] = time.perf_counter() - t0
             summary["entropy_curves"] = entropy_curves(results)
@@ -144,12 +195,16 @@ def _figures(out: Path, suites: dict[str, Any]) -> None:
 def report(suites: dict[str, Any]) -> str:
     """Markdown tables with the project's numbers beside the paper's."""
     ref = paper_reference()["mode_identification"]
-    lines = ["# Mode identification (sim2d) — `cadet eval modes`", "",
-             "Paper numbers come from SOFA simulations; sim2d is a different plant, so they",
-             "are anchors, not values to reproduce to the digit.", "",
-             "| policy | λ_b | trials | accuracy | paper | Blocked recall | paper | B→D | "
-             "belief conv. (s) | paper | probes | paper | wall (s) |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "# Mode identification (sim2d) — `cadet eval modes`",
+        "",
+        "Paper numbers come from SOFA simulations; sim2d is a different plant, so they",
+        "are anchors, not values to reproduce to the digit.",
+        "",
+        "| policy | λ_b | trials | accuracy | paper | Blocked recall | paper | B→D | "
+        "belief conv. (s) | paper | probes | paper | wall (s) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
     paper_rows = {"eig": ref["cadet"], "random": ref["random_probing"]}
     lb_ref = {r["lambda_b"]: r for r in paper_reference()["lambda_b_sensitivity"]}
     for s in suites.values():
@@ -162,11 +217,18 @@ def report(suites: dict[str, Any]) -> str:
             f"{pct(p.get('blocked_recall'))} | {pct(s['blocked_to_decoupled'])} | "
             f"{fmt_ms(s['belief_conv_time_s'])} | {fmt_pair(p.get('belief_conv_time_s'))} | "
             f"{fmt_ms(s['probe_count'])} | {fmt_pair(p.get('probe_count'))} | "
-            f"{s['wall_time_s']:.0f} |")
+            f"{s['wall_time_s']:.0f} |"
+        )
     lines += ["", "Confusion matrices (rows: true mode; columns: identified; row-normalised):", ""]
     for tag, s in suites.items():
-        lines.append(f"**{tag}**" + (" — paper (no probing): 92 % of Blocked → Decoupled"
-                                     if s["policy"] == "none" else ""))
+        lines.append(
+            f"**{tag}**"
+            + (
+                " — paper (no probing): 92 % of Blocked → Decoupled"
+                if s["policy"] == "none"
+                else ""
+            )
+        )
         lines.append("")
         lines.append("| true \\ identified | " + " | ".join(MODES) + " |")
         lines.append("|---|---|---|---|")
@@ -174,8 +236,10 @@ def report(suites: dict[str, Any]) -> str:
             lines.append(f"| {m} | " + " | ".join(f"{v:.2f}" for v in row) + " |")
         if s["policy"] == "none":
             lines.append("")
-            lines.append(f"Blocked identified as Decoupled or left undecided: "
-                         f"{pct(s['blocked_decoupled_or_undecided'])} (paper: 92 % as Decoupled)")
+            lines.append(
+                f"Blocked identified as Decoupled or left undecided: "
+                f"{pct(s['blocked_decoupled_or_undecided'])} (paper: 92 % as Decoupled)"
+            )
         lines.append("")
     return "\n".join(lines) + "\n"
 
@@ -184,7 +248,9 @@ def main(argv: list[str]) -> int:
     args = build_parser().parse_args(argv)
     suites = run(args)
     for tag, s in suites.items():
-        print(f"{tag}: accuracy {pct(s['accuracy'])}, Blocked recall {pct(s['blocked_recall'])},"
-              f" probes {fmt_ms(s['probe_count'])}, wall {s['wall_time_s']:.0f} s")
+        print(
+            f"{tag}: accuracy {pct(s['accuracy'])}, Blocked recall {pct(s['blocked_recall'])},"
+            f" probes {fmt_ms(s['probe_count'])}, wall {s['wall_time_s']:.0f} s"
+        )
     print(f"wrote {args.out}/report.md")
     return 0

@@ -24,8 +24,11 @@ def mean_sd(values: list[float | None]) -> dict[str, float | int | None]:
     v = np.array([x for x in values if x is not None and math.isfinite(x)], float)
     if v.size == 0:
         return {"mean": None, "sd": None, "n": 0}
-    return {"mean": float(v.mean()), "sd": float(v.std(ddof=1)) if v.size > 1 else 0.0,
-            "n": int(v.size)}
+    return {
+        "mean": float(v.mean()),
+        "sd": float(v.std(ddof=1)) if v.size > 1 else 0.0,
+        "n": int(v.size),
+    }
 
 
 def fmt_ms(d: dict[str, Any] | None, digits: int = 1) -> str:

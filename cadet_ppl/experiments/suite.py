@@ -75,9 +75,16 @@ class Progress:
         sys.stderr.flush()
 
 
-def run_suite(specs: Sequence[TrialSpec], *, out: Path | None = None, tag: str = "trials",
-              workers: int = 1, executor: str = "local", ray_address: str | None = None,
-              progress: bool = True) -> list[dict[str, Any]]:
+def run_suite(
+    specs: Sequence[TrialSpec],
+    *,
+    out: Path | None = None,
+    tag: str = "trials",
+    workers: int = 1,
+    executor: str = "local",
+    ray_address: str | None = None,
+    progress: bool = True,
+) -> list[dict[str, Any]]:
     """Run ``specs`` (resuming from ``out``); results in spec order."""
     if executor not in ("local", "ray"):
         raise ValueError(f"executor={executor!r}: expected 'local' or 'ray'")
@@ -100,16 +107,24 @@ def run_suite(specs: Sequence[TrialSpec], *, out: Path | None = None, tag: str =
         _run_ray(specs, todo, results, out, tag, workers, ray_address, bar)
     elif workers == 1 or len(todo) <= 1:
         for i in todo:
-            results[i] = run_spec(specs[i])
-            _save(_trial_path(out, specs[i], tag), results[i])
+            res = run_spec(specs[i])
+            results[i] = res
+            _save(_trial_path(out, specs[i], tag), res)
             bar.step()
     else:
         _run_pool(specs, todo, results, out, tag, workers, bar)
     return [r for r in results if r is not None]
 
 
-def _run_pool(specs: Sequence[TrialSpec], todo: list[int], results: list[Any],
-              out: Path | None, tag: str, workers: int, bar: Progress) -> None:
+def _run_pool(
+    specs: Sequence[TrialSpec],
+    todo: list[int],
+    results: list[Any],
+    out: Path | None,
+    tag: str,
+    workers: int,
+    bar: Progress,
+) -> None:
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
@@ -123,18 +138,29 @@ def _run_pool(specs: Sequence[TrialSpec], todo: list[int], results: list[Any],
             bar.step()
 
 
-def _run_ray(specs: Sequence[TrialSpec], todo: list[int], results: list[Any],
-             out: Path | None, tag: str, workers: int, address: str | None,
-             bar: Progress) -> None:
+def _run_ray(
+    specs: Sequence[TrialSpec],
+    todo: list[int],
+    results: list[Any],
+    out: Path | None,
+    tag: str,
+    workers: int,
+    address: str | None,
+    bar: Progress,
+) -> None:
     try:
         import ray
     except ImportError as exc:  # pragma: no cover - exercised when the extra is absent
-        raise ValueError("executor 'ray' needs the 'cluster' extra: pip install 'cadet[cluster]'"
-                         ) from exc
+        raise ValueError(
+            "executor 'ray' needs the 'cluster' extra: pip install 'cadet[cluster]'"
+        ) from exc
     started = False
     if not ray.is_initialized():
-        kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False,
-                                  "configure_logging": False}
+        kwargs: dict[str, Any] = {
+            "include_dashboard": False,
+            "log_to_driver": False,
+            "configure_logging": False,
+        }
         if address:
             kwargs["address"] = address
         else:

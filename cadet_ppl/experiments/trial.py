@@ -49,16 +49,23 @@ def make_plant(spec: TrialSpec) -> Any:
     """The sim2d env for a spec (import deferred: sim2d is only needed here)."""
     import sim2d
 
-    return sim2d.make_env(scenario=spec.scenario, mode=spec.mode, seed=spec.seed,
-                          **spec.scenario_overrides)
+    return sim2d.make_env(
+        scenario=spec.scenario, mode=spec.mode, seed=spec.seed, **spec.scenario_overrides
+    )
 
 
 def make_controller(spec: TrialSpec, plant: Any, obs: Any) -> Any:
     """CADeT, or a baseline, configured for the plant's dimensions."""
     n_g = int(np.asarray(obs.proxy_features).shape[0])
     n_p = int(np.asarray(obs.target_features).shape[0])
-    kwargs = dict(n_g=n_g, n_p=n_p, m=int(plant.action_dim), p_desired=plant.desired_target,
-                  u_max_mm=float(plant.u_max_mm), seed=spec.seed)
+    kwargs = dict(
+        n_g=n_g,
+        n_p=n_p,
+        m=int(plant.action_dim),
+        p_desired=plant.desired_target,
+        u_max_mm=float(plant.u_max_mm),
+        seed=spec.seed,
+    )
     if spec.controller == "cadet":
         from cadet_ppl.controller import CadetController
 
@@ -72,9 +79,12 @@ def _backend_code(name: str | None) -> int:
     return BACKENDS.index(name) if name in BACKENDS else -1
 
 
-def run_trial(spec: TrialSpec, *, plant: Any | None = None,
-              on_cycle: Callable[[dict[str, Any], Any], None] | None = None,
-              ) -> tuple[dict[str, Any], TrialRecorder]:
+def run_trial(
+    spec: TrialSpec,
+    *,
+    plant: Any | None = None,
+    on_cycle: Callable[[dict[str, Any], Any], None] | None = None,
+) -> tuple[dict[str, Any], TrialRecorder]:
     """Run one trial; returns (summary, recorder with the per-cycle log).
 
     ``on_cycle(row, plant)`` is called after every cycle (live printing, the viewer).
@@ -88,20 +98,26 @@ def run_trial(spec: TrialSpec, *, plant: Any | None = None,
     rec = TrialRecorder()
     quiet = 0
     initial_error = None
-    for cycle in range(limit):
+    for _ in range(limit):
         cmd = ctrl.step(obs)
         d = cmd.diagnostics
         if initial_error is None:
             initial_error = d["error"]
         row = {
-            "t": float(obs.time_s), "g": obs.proxy_features.copy(),
-            "p": obs.target_features.copy(), "u": cmd.u.copy(),
-            "kind": KINDS.index(cmd.kind), "belief": np.asarray(d["belief"], float),
-            "entropy": d["entropy"], "error": d["error"],
-            "backend": _backend_code(d.get("backend")), "status": str(d.get("status", "")),
+            "t": float(obs.time_s),
+            "g": obs.proxy_features.copy(),
+            "p": obs.target_features.copy(),
+            "u": cmd.u.copy(),
+            "kind": KINDS.index(cmd.kind),
+            "belief": np.asarray(d["belief"], float),
+            "entropy": d["entropy"],
+            "error": d["error"],
+            "backend": _backend_code(d.get("backend")),
+            "status": str(d.get("status", "")),
             "score": d.get("score", math.nan),
             "true_mode": MODES.index(info["mode"]) if info.get("mode") in MODES else -1,
-            "engaged": bool(info.get("engaged", False)), "dtr": float(info.get("dtr", 0.0)),
+            "engaged": bool(info.get("engaged", False)),
+            "dtr": float(info.get("dtr", 0.0)),
         }
         if spec.record_scene and hasattr(plant, "scene_snapshot"):
             row["scene_nodes"] = _scene_nodes(plant.scene_snapshot())
@@ -112,8 +128,10 @@ def run_trial(spec: TrialSpec, *, plant: Any | None = None,
             break
         obs, info = plant.apply(cmd.u)
         if spec.early_stop:
-            calm = (d["entropy"] < cfg.entropy_threshold
-                    and float(np.linalg.norm(cmd.u)) <= cfg.settle_command_mm)
+            calm = (
+                d["entropy"] < cfg.entropy_threshold
+                and float(np.linalg.norm(cmd.u)) <= cfg.settle_command_mm
+            )
             quiet = quiet + 1 if calm else 0
             if quiet >= cfg.settle_cycles:
                 break
@@ -122,13 +140,17 @@ def run_trial(spec: TrialSpec, *, plant: Any | None = None,
 
 
 def _scene_nodes(snap: dict[str, Any]) -> np.ndarray:
-    parts = [np.asarray(snap[k], float).reshape(-1, 2)
-             for k in ("proxy_nodes", "target_nodes") if k in snap]
+    parts = [
+        np.asarray(snap[k], float).reshape(-1, 2)
+        for k in ("proxy_nodes", "target_nodes")
+        if k in snap
+    ]
     return np.concatenate(parts) if parts else np.zeros((0, 2))
 
 
-def identify(spec_mode: str, belief: np.ndarray, engaged: np.ndarray,
-             consecutive: int = 3) -> tuple[str, bool]:
+def identify(
+    spec_mode: str, belief: np.ndarray, engaged: np.ndarray, consecutive: int = 3
+) -> tuple[str, bool]:
     """The trial-level identification rule (identical for every variant).
 
     Decoupled and Coupled trials: the MAP mode at the trial's end. Blocked
@@ -148,8 +170,14 @@ def identify(spec_mode: str, belief: np.ndarray, engaged: np.ndarray,
     return final, False
 
 
-def summarise(spec: TrialSpec, rec: TrialRecorder, ctrl: Any, initial_error: float | None,
-              wall_s: float, plant: Any) -> dict[str, Any]:
+def summarise(
+    spec: TrialSpec,
+    rec: TrialRecorder,
+    ctrl: Any,
+    initial_error: float | None,
+    wall_s: float,
+    plant: Any,
+) -> dict[str, Any]:
     """The ``summary.json`` of a trial."""
     cols = rec.columns()
     belief = cols["belief"]
@@ -164,20 +192,26 @@ def summarise(spec: TrialSpec, rec: TrialRecorder, ctrl: Any, initial_error: flo
     dtr = cols["dtr"]
     task = cols["kind"] == KINDS.index("task")
     return {
-        "scenario": spec.scenario, "seed": spec.seed, "controller": spec.controller,
-        "policy": spec.config.policy, "variant": spec.config.variant,
+        "scenario": spec.scenario,
+        "seed": spec.seed,
+        "controller": spec.controller,
+        "policy": spec.config.policy,
+        "variant": spec.config.variant,
         "lambda_b": spec.config.lambda_b,
-        "true_mode": spec.mode, "identified_mode": identified,
+        "true_mode": spec.mode,
+        "identified_mode": identified,
         "final_map_mode": MODES[int(np.argmax(belief[-1]))],
         "final_entropy": float(entropy[-1]),
         "probes": int(getattr(ctrl, "probes", 0)),
         "initial_error_mm": float(initial_error) if initial_error is not None else None,
         "final_error_mm": float(err[-1]),
         "settled": bool(getattr(ctrl, "settled", False)),
-        "success": bool(getattr(ctrl, "settled", False)
-                        and float(err[-1]) <= spec.config.settle_error_mm),
+        "success": bool(
+            getattr(ctrl, "settled", False) and float(err[-1]) <= spec.config.settle_error_mm
+        ),
         "task_time_s": float(len(err) * period) if getattr(ctrl, "settled", False) else None,
-        "cycles": int(len(err)), "sim_time_s": float(len(err) * period),
+        "cycles": int(len(err)),
+        "sim_time_s": float(len(err) * period),
         "belief_conv_time_s": conv,
         "average_dtr": float(np.mean(dtr[task])) if task.any() else 0.0,
         "engaged_cycles": int(np.sum(cols["engaged"])),

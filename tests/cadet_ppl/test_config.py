@@ -6,17 +6,33 @@ from cadet_ppl.config import CadetConfig, load_config
 def test_paper_defaults():
     c = CadetConfig()
     assert (c.entropy_threshold, c.n_initial_probes, c.lambda_b, c.jacobian_window) == (
-        0.25, 10, 0.4, 10)
+        0.25,
+        10,
+        0.4,
+        10,
+    )
     assert (c.gp_gate_belief, c.gp_gate_count, c.n_candidates) == (0.85, 5, 12)
     assert (c.probe_magnitude_mm, c.settle_error_mm, c.settle_command_mm, c.settle_cycles) == (
-        5.0, 5.0, 0.6, 20)
+        5.0,
+        5.0,
+        0.6,
+        20,
+    )
     assert c.transition_epsilon == 0.0 and c.policy == "eig"
 
 
-@pytest.mark.parametrize("field,value", [
-    ("lambda_b", 1.0), ("lambda_b", 0.0), ("policy", "greedy"), ("n_initial_probes", 0),
-    ("entropy_threshold", float("nan")), ("u_max_mm", -1.0), ("planner", "cplex"),
-])
+@pytest.mark.parametrize(
+    "field,value",
+    [
+        ("lambda_b", 1.0),
+        ("lambda_b", 0.0),
+        ("policy", "greedy"),
+        ("n_initial_probes", 0),
+        ("entropy_threshold", float("nan")),
+        ("u_max_mm", -1.0),
+        ("planner", "cplex"),
+    ],
+)
 def test_bad_values_name_the_field(field, value):
     with pytest.raises(ValueError, match=field):
         CadetConfig(**{field: value})

@@ -49,8 +49,10 @@ def test_no_probing_variant_only_initial_probes():
 
 
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(st.lists(st.floats(allow_nan=True, allow_infinity=True, width=64), min_size=20,
-                max_size=20), st.integers(0, 3))
+@given(
+    st.lists(st.floats(allow_nan=True, allow_infinity=True, width=64), min_size=20, max_size=20),
+    st.integers(0, 3),
+)
 def test_never_exceeds_limits_whatever_it_is_fed(values, scale):
     ctrl = CadetController(CFG, n_g=12, n_p=8, m=2, p_desired=np.zeros(8), u_max_mm=2.0)
     rng = np.random.default_rng(len(values))

@@ -5,8 +5,18 @@ import numpy as np
 from cadet_ppl.cli import main
 from cadet_ppl.trial_log import load_trial
 
-KEYS = ("scenario", "seed", "true_mode", "identified_mode", "probes", "initial_error_mm",
-        "final_error_mm", "settled", "cycles", "sim_time_s")
+KEYS = (
+    "scenario",
+    "seed",
+    "true_mode",
+    "identified_mode",
+    "probes",
+    "initial_error_mm",
+    "final_error_mm",
+    "settled",
+    "cycles",
+    "sim_time_s",
+)
 
 
 def test_run_writes_a_loadable_trial(tmp_path, capsys):

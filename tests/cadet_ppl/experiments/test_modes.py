@@ -18,12 +18,34 @@ def _strip(results):
 
 def test_tiny_suite_writes_tables_and_resumes(tmp_path, capsys):
     out = tmp_path / "modes"
-    argv = ["eval", "modes", "--trials-per-mode", "1", "--policy", "eig", "none",
-            "--workers", "1", "--out", str(out), "--no-progress", "--max-cycles", "60"]
+    argv = [
+        "eval",
+        "modes",
+        "--trials-per-mode",
+        "1",
+        "--policy",
+        "eig",
+        "none",
+        "--workers",
+        "1",
+        "--out",
+        str(out),
+        "--no-progress",
+        "--max-cycles",
+        "60",
+    ]
     assert main(argv) == 0
     s = json.loads((out / "eig_lb0.4" / "summary.json").read_text())
-    for key in ("accuracy", "blocked_recall", "blocked_to_decoupled", "confusion",
-                "belief_conv_time_s", "probe_count", "trials", "wall_time_s"):
+    for key in (
+        "accuracy",
+        "blocked_recall",
+        "blocked_to_decoupled",
+        "confusion",
+        "belief_conv_time_s",
+        "probe_count",
+        "trials",
+        "wall_time_s",
+    ):
         assert key in s
     assert s["trials"] == 3 and s["confusion"]["labels"] == ["decoupled", "coupled", "blocked"]
     assert (out / "eig_lb0.4" / "trials.csv").read_text().count("\n") == 4
@@ -51,12 +73,15 @@ def test_results_identical_on_ray():
     assert _strip(a) == _strip(b)
 
 
-@pytest.mark.parametrize("argv,needle", [
-    (["--policy", "greedy"], "invalid choice"),
-    (["--scenario", "liver"], "liver"),
-    (["--lambda-b", "1.5"], "lambda-b"),
-    (["--trials-per-mode", "0"], "trials-per-mode"),
-])
+@pytest.mark.parametrize(
+    "argv,needle",
+    [
+        (["--policy", "greedy"], "invalid choice"),
+        (["--scenario", "liver"], "liver"),
+        (["--lambda-b", "1.5"], "lambda-b"),
+        (["--trials-per-mode", "0"], "trials-per-mode"),
+    ],
+)
 def test_bad_input_exits_nonzero_and_writes_nothing(tmp_path, capsys, argv, needle):
     out = tmp_path / "bad"
     with pytest.raises(SystemExit) if needle == "invalid choice" else _nullcontext():
