@@ -1,0 +1,71 @@
+"""``cadet view DIR``: replay a trial directory in the browser viewer.
+
+Usage::
+
+    cadet view DIR [--host 127.0.0.1] [--port 8080] [--duration S] [--no-autoplay]
+
+Prints the URL (open it in a browser; over SSH forward the port with
+``ssh -L 8080:127.0.0.1:8080 host``) and serves until Ctrl-C, or for
+``--duration`` seconds (tests, demos). Exit status: 0 served, 2 bad arguments
+or not a trial directory.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="cadet view", description="Replay a trial in the browser.")
+    p.add_argument("dir", help="trial directory written by `cadet run --out DIR`")
+    p.add_argument(
+        "--host",
+        default="127.0.0.1",
+        help="interface to bind (default 127.0.0.1: this machine only)",
+    )
+    p.add_argument(
+        "--port",
+        type=int,
+        default=8080,
+        help="preferred port; the next free one is used if taken (default 8080)",
+    )
+    p.add_argument(
+        "--duration",
+        type=float,
+        default=None,
+        help="serve for this many seconds, then exit (default: until Ctrl-C)",
+    )
+    p.add_argument("--no-autoplay", action="store_true", help="start paused at cycle 0")
+    p.add_argument("--speed", type=float, default=1.0, help="playback speed (x real time)")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    from cadet_ppl.trial_log import load_trial
+
+    try:
+        log = load_trial(args.dir)
+    except ValueError as exc:
+        print(f"cadet view: {exc}", file=sys.stderr)
+        return 2
+    from .viewer import ReplayViewer
+
+    viewer = ReplayViewer(log, host=args.host, port=args.port, autoplay=not args.no_autoplay)
+    viewer.speed = float(args.speed)
+    print(f"cadet view: {len(log)} cycles from {args.dir}; Ctrl-C to stop", flush=True)
+    try:
+        deadline = None if args.duration is None else time.monotonic() + args.duration
+        while deadline is None or time.monotonic() < deadline:
+            time.sleep(0.1 if deadline is None else max(0.0, min(0.1, deadline - time.monotonic())))
+    except KeyboardInterrupt:
+        pass
+    finally:
+        viewer.close()
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())
