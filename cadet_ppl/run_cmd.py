@@ -42,6 +42,12 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--view", action="store_true", help="serve the trial live in a browser")
     ap.add_argument("--host", default="127.0.0.1", help="viewer bind address")
     ap.add_argument("--port", type=int, default=8080, help="viewer port (free one if taken)")
+    ap.add_argument(
+        "--linger",
+        type=float,
+        default=None,
+        help="with --view: seconds to keep serving after the trial (default: until Ctrl-C)",
+    )
     ap.add_argument("--quiet", action="store_true", help="no per-cycle line")
     return ap
 
@@ -68,6 +74,10 @@ def _line(row: dict[str, Any]) -> str:
     )
 
 
+class _Restart(Exception):
+    """Raised inside a cycle when the viewer's Restart button asks for a new trial."""
+
+
 def main(argv: list[str]) -> int:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     import torch
@@ -87,25 +97,77 @@ def main(argv: list[str]) -> int:
         record_scene=bool(args.out or args.view),
     )
     plant = make_plant(spec)  # validates the scenario before anything is written
-    viewer = None
-    if args.view:
-        from viz import LiveViewer
+    if not args.view:
+        summary, rec = run_trial(spec, plant=plant, on_cycle=_printer(args, None, {}))
+        return _finish(args, summary, rec, plant)
+    from viz import LiveViewer
 
-        viewer = LiveViewer(host=args.host, port=args.port)
+    requested: dict[str, Any] = {}
+    viewer = LiveViewer(
+        host=args.host, port=args.port, scenarios=("pancreas", "mesentery"), policies=POLICIES
+    )
+    viewer.on_restart(requested.update)
+    try:
+        while True:
+            try:
+                summary, rec = run_trial(
+                    spec, plant=plant, on_cycle=_printer(args, viewer, requested)
+                )
+                _finish(args, summary, rec, plant)
+                print(
+                    f"viewer open at {viewer.url} — Restart in the page, Ctrl-C to quit", flush=True
+                )
+                _wait_for_restart(requested, args.linger)
+                if not requested:
+                    return 0
+            except _Restart:
+                pass
+            spec = _respec(spec, requested)
+            requested.clear()
+            viewer.reset()
+            plant = make_plant(spec)
+    finally:
+        viewer.close()
 
-    def on_cycle(row: dict[str, Any], plant: Any) -> None:
+
+def _printer(args: argparse.Namespace, viewer: Any, requested: dict[str, Any]) -> Any:
+    def on_cycle(row: dict[str, Any], snapshot: dict[str, Any] | None) -> None:
         if not args.quiet:
             print(_line(row), flush=True)
         if viewer is not None:
-            frame = dict(row)
-            frame["scene"] = plant.scene_snapshot()
-            viewer.publish(frame)
+            viewer.publish(
+                dict(row, scene=snapshot, phase=("probe", "task", "hold")[int(row["kind"])])
+            )
+            if requested:
+                raise _Restart
 
-    try:
-        summary, rec = run_trial(spec, plant=plant, on_cycle=on_cycle)
-    finally:
-        if viewer is not None:
-            viewer.close()
+    return on_cycle
+
+
+def _wait_for_restart(requested: dict[str, Any], linger: float | None) -> None:
+    import time
+
+    t0 = time.monotonic()
+    while not requested and (linger is None or time.monotonic() - t0 < linger):
+        time.sleep(0.1)
+
+
+def _respec(spec: Any, sel: dict[str, Any]) -> Any:
+    """The spec the viewer's scenario / mode / policy selection asks for."""
+    import dataclasses
+
+    cfg = spec.config
+    if sel.get("policy") in POLICIES:
+        cfg = cfg.replace(policy=sel["policy"])
+    return dataclasses.replace(
+        spec,
+        scenario=sel.get("scenario") or spec.scenario,
+        mode=sel.get("mode") or spec.mode,
+        config=cfg,
+    )
+
+
+def _finish(args: argparse.Namespace, summary: dict[str, Any], rec: Any, plant: Any) -> int:
     print_summary(summary)
     if args.out:
         write_trial_dir(Path(args.out), summary, rec, plant)

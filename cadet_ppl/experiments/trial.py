@@ -83,11 +83,12 @@ def run_trial(
     spec: TrialSpec,
     *,
     plant: Any | None = None,
-    on_cycle: Callable[[dict[str, Any], Any], None] | None = None,
+    on_cycle: Callable[[dict[str, Any], dict[str, Any] | None], None] | None = None,
 ) -> tuple[dict[str, Any], TrialRecorder]:
     """Run one trial; returns (summary, recorder with the per-cycle log).
 
-    ``on_cycle(row, plant)`` is called after every cycle (live printing, the viewer).
+    ``on_cycle(row, snapshot)`` is called after every cycle (live printing, the
+    viewer); ``snapshot`` is the plant's scene snapshot when ``spec.record_scene``.
     """
     t_wall = time.perf_counter()
     plant = plant if plant is not None else make_plant(spec)
@@ -119,11 +120,13 @@ def run_trial(
             "engaged": bool(info.get("engaged", False)),
             "dtr": float(info.get("dtr", 0.0)),
         }
+        snapshot = None
         if spec.record_scene and hasattr(plant, "scene_snapshot"):
-            row["scene_nodes"] = _scene_nodes(plant.scene_snapshot())
+            snapshot = plant.scene_snapshot()
+            row["scene_nodes"] = _scene_nodes(snapshot)
         rec.append(**row)
         if on_cycle is not None:
-            on_cycle(row, plant)
+            on_cycle(row, snapshot)
         if cmd.kind == "hold" and d.get("status") == "settled":
             break
         obs, info = plant.apply(cmd.u)
