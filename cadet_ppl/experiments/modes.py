@@ -155,6 +155,7 @@ def run(args: argparse.Namespace, base: CadetConfig | None = None) -> dict[str, 
     base = base or CadetConfig()
     out = Path(args.out)
     suites: dict[str, Any] = {}
+    per_trial: dict[str, list[dict[str, Any]]] = {}
     for policy in args.policy:
         for lb in args.lambda_b:
             cfg = base.replace(policy=policy, lambda_b=lb)
@@ -179,17 +180,84 @@ def run(args: argparse.Namespace, base: CadetConfig | None = None) -> dict[str, 
             rows = [dict(r, key=f"{r['true_mode']}-{r['seed']}") for r in results]
             write_csv_atomic(out / tag / "trials.csv", rows, TRIAL_COLUMNS)
             suites[tag] = summary
-    write_text_atomic(out / "report.md", report(suites))
+            per_trial[tag] = results
+    text = report(suites)
     if args.figures:
-        _figures(out, suites)
+        paths = write_figures(out / "figures", suites, per_trial)
+        text += (
+            "\nFigures: "
+            + ", ".join(f"`{p.relative_to(out)}`" for p in paths if p.suffix == ".png")
+            + "\n"
+        )
+    write_text_atomic(out / "report.md", text)
     return suites
 
 
-def _figures(out: Path, suites: dict[str, Any]) -> None:
+def write_figures(
+    fig_dir: Path, suites: dict[str, Any], per_trial: dict[str, list[dict[str, Any]]]
+) -> list[Path]:
+    """The paper's mode-identification figures from a suite's data (viz.figures)."""
     from viz import figures
 
-    if hasattr(figures, "figures_for_modes"):
-        figures.figures_for_modes(out, suites)
+    paths: list[Path] = []
+    paths += figures.plot_confusion(
+        {tag: (s["confusion"]["labels"], s["confusion"]["counts"]) for tag, s in suites.items()},
+        fig_dir / "confusion",
+    )
+    names = {
+        "eig": "CADeT",
+        "none": "No additional probing",
+        "random": "Random probing",
+        "mi": "CADeT (MI)",
+    }
+    curves: dict[str, dict[str, tuple[Any, Any]]] = {}
+    for s in suites.values():
+        for mode, c in s["entropy_curves"].items():
+            label = names.get(s["policy"], s["policy"]) + (
+                f" λ_b={s['lambda_b']:g}" if len(args_lambdas(suites)) > 1 else ""
+            )
+            curves.setdefault(mode, {})[label] = (np.array(c["t"]), np.array(c["mean"]))
+    paths += figures.plot_entropy_modes(curves, fig_dir / "entropy")
+    first = next(iter(per_trial.values()))
+    for mode in MODES:
+        r = next((r for r in first if r["true_mode"] == mode), None)
+        if r is None:
+            continue
+        c = r["curves"]
+        paths += figures.plot_belief_error(
+            np.array(c["t"]),
+            np.array(c["belief"]),
+            np.array(c["error"]),
+            fig_dir / f"belief_{mode}",
+            kind=np.array(c["kind"]),
+            title=f"{mode} (seed {r['seed']})",
+        )
+    paths += figures.plot_simplex_trajectories(
+        {
+            f"{r['true_mode']} {r['seed']}": np.array(r["curves"]["belief"])
+            for r in first[:: max(1, len(first) // 6)][:6]
+        },
+        fig_dir / "simplex",
+    )
+    eig_rows = [s for s in suites.values() if s["policy"] == "eig"]
+    if len(eig_rows) > 1:
+        rows = [
+            {
+                "lambda_b": s["lambda_b"],
+                "accuracy": s["accuracy"],
+                "blocked_recall": s["blocked_recall"] or 0.0,
+                "b_to_d": s["blocked_to_decoupled"] or 0.0,
+                "conv_time_mean": s["belief_conv_time_s"]["mean"] or 0.0,
+                "conv_time_std": s["belief_conv_time_s"]["sd"] or 0.0,
+            }
+            for s in eig_rows
+        ]
+        paths += figures.plot_lambda_sensitivity(rows, fig_dir / "lambda_sensitivity")
+    return paths
+
+
+def args_lambdas(suites: dict[str, Any]) -> set[float]:
+    return {s["lambda_b"] for s in suites.values()}
 
 
 def report(suites: dict[str, Any]) -> str:

@@ -23,8 +23,12 @@ from cadet_ppl.plant import Observation
 
 RATE_HZ = 200.0
 PERIOD_S = 0.03
-SAFETY = SafetyConfig(max_increment_m=0.0075, stale_after_periods=40.0,
-                      workspace_min_m=(-0.05, -0.05, -0.15), workspace_max_m=(0.05, 0.05, -0.05))
+SAFETY = SafetyConfig(
+    max_increment_m=0.0075,
+    stale_after_periods=40.0,
+    workspace_min_m=(-0.05, -0.05, -0.15),
+    workspace_max_m=(0.05, 0.05, -0.05),
+)
 
 
 class LinearScene:
@@ -55,8 +59,9 @@ class LinearScene:
         p = self.p0 + self.j * self.offset
         if self.cycle in self.lose:
             p = np.full_like(p, np.nan)
-        obs = Observation((self.g0 + self.offset).reshape(-1), p.reshape(-1),
-                          0.1 * self.cycle, self.offset.copy())
+        obs = Observation(
+            (self.g0 + self.offset).reshape(-1), p.reshape(-1), 0.1 * self.cycle, self.offset.copy()
+        )
         return obs, {"true_mode": "coupled" if self.j else "decoupled"}
 
     def reset_plant(self, seed: int) -> tuple[Observation, dict[str, Any]]:
@@ -92,13 +97,25 @@ class Rig:
 def rig_factory() -> Iterator[Any]:
     made: list[Any] = []
 
-    def make(network: NetworkConditions | None = None, *, ready: bool = True,
-             lag_s: float = 0.005, seed: int = 0) -> Rig:
+    def make(
+        network: NetworkConditions | None = None,
+        *,
+        ready: bool = True,
+        lag_s: float = 0.005,
+        seed: int = 0,
+    ) -> Rig:
         backend = SocketStreamerBackend("PSM1", client_host="127.0.0.1", client_port=0)
         made.append(backend)
-        fake = FakeSocketStreamer("PSM1", send_to=backend.address, rate_hz=RATE_HZ,
-                                  lag_s=lag_s, network=network, seed=seed,
-                                  enabled=ready, homed=ready)
+        fake = FakeSocketStreamer(
+            "PSM1",
+            send_to=backend.address,
+            rate_hz=RATE_HZ,
+            lag_s=lag_s,
+            network=network,
+            seed=seed,
+            enabled=ready,
+            homed=ready,
+        )
         made.append(fake)
         return Rig(fake, backend)
 
@@ -112,16 +129,28 @@ def rig(rig_factory: Any) -> Rig:
     return rig_factory()
 
 
-def make_plant(rig: Rig, scene: Any, *, hand_eye_deg: float = 0.0,
-               lost_frames_to_hold: int = 3, safety: SafetyConfig = SAFETY,
-               settle_tolerance_m: float = 2e-4) -> DvrkPlant:
+def make_plant(
+    rig: Rig,
+    scene: Any,
+    *,
+    hand_eye_deg: float = 0.0,
+    lost_frames_to_hold: int = 3,
+    safety: SafetyConfig = SAFETY,
+    settle_tolerance_m: float = 2e-4,
+) -> DvrkPlant:
     """A DvrkPlant on ``rig`` whose scene is driven by the fake arm."""
     base_from_camera = rot_z(hand_eye_deg)
     link = rig.fake.attach_scene(scene, np.linalg.inv(base_from_camera))
     safety = SafetyLayer(rig.backend, safety, HandEye(base_from_camera), RATE_HZ)
-    return DvrkPlant(rig.backend, safety, Sim2dFeatureSource(link), control_period_s=PERIOD_S,
-                     lost_frames_to_hold=lost_frames_to_hold, ready_timeout_s=3.0,
-                     settle_tolerance_m=settle_tolerance_m)
+    return DvrkPlant(
+        rig.backend,
+        safety,
+        Sim2dFeatureSource(link),
+        control_period_s=PERIOD_S,
+        lost_frames_to_hold=lost_frames_to_hold,
+        ready_timeout_s=3.0,
+        settle_tolerance_m=settle_tolerance_m,
+    )
 
 
 def assert_within_limits(fake: FakeSocketStreamer, config: SafetyConfig = SAFETY) -> None:
@@ -152,8 +181,9 @@ def p_control(obs: Observation, p_d: np.ndarray, u_max: float, gain: float = 0.8
     return np.clip(-gain * e / 0.6, -u_max, u_max)
 
 
-def run_trial(plant: DvrkPlant, cycles: int, *, on_cycle: Any = None, gain: float = 0.8
-              ) -> tuple[list[float], list[dict[str, Any]]]:
+def run_trial(
+    plant: DvrkPlant, cycles: int, *, on_cycle: Any = None, gain: float = 0.8
+) -> tuple[list[float], list[dict[str, Any]]]:
     """Bounded closed loop with the P stand-in; errors and infos per cycle."""
     obs, _ = plant.reset_plant(0)
     p_d = plant.desired_target
@@ -163,8 +193,9 @@ def run_trial(plant: DvrkPlant, cycles: int, *, on_cycle: Any = None, gain: floa
             on_cycle(k)
         obs, info = plant.apply(p_control(obs, p_d, plant.u_max_mm, gain))
         infos.append(info)
-        errors.append(target_error(obs, p_d) if not np.isnan(obs.target_features).any()
-                      else float("nan"))
+        errors.append(
+            target_error(obs, p_d) if not np.isnan(obs.target_features).any() else float("nan")
+        )
     return errors, infos
 
 
@@ -174,6 +205,14 @@ def h() -> Any:
     import types
 
     return types.SimpleNamespace(
-        LinearScene=LinearScene, rot_z=rot_z, make_plant=make_plant, SAFETY=SAFETY,
-        RATE_HZ=RATE_HZ, PERIOD_S=PERIOD_S, assert_within_limits=assert_within_limits,
-        target_error=target_error, p_control=p_control, run_trial=run_trial)
+        LinearScene=LinearScene,
+        rot_z=rot_z,
+        make_plant=make_plant,
+        SAFETY=SAFETY,
+        RATE_HZ=RATE_HZ,
+        PERIOD_S=PERIOD_S,
+        assert_within_limits=assert_within_limits,
+        target_error=target_error,
+        p_control=p_control,
+        run_trial=run_trial,
+    )

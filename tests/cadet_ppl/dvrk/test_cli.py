@@ -43,19 +43,36 @@ def test_fake_command_rejects_bad_address() -> None:
         fake_main(["--send-to", "nohost"])
 
 
-def test_run_command_on_the_in_process_fake(tmp_path: Path, monkeypatch: Any, h: Any,
-                                            capsys: Any) -> None:
+def test_run_command_on_the_in_process_fake(
+    tmp_path: Path, monkeypatch: Any, h: Any, capsys: Any
+) -> None:
     import sim2d
 
     monkeypatch.setattr(sim2d, "make_env", lambda **kw: h.LinearScene(kw["mode"]), raising=False)
     cfg = tmp_path / "dvrk.toml"
-    cfg.write_text("control_period_s = 0.03\n[streamer]\nclient_port = 0\nrate_hz = 200.0\n"
-                   "[safety]\nstale_after_periods = 40.0\n[fake]\nenabled = true\n")
-    assert run_main(["--config", str(cfg), "--controller", "proportional", "--cycles", "20",
-                     "--print-every", "19"]) == 0
+    cfg.write_text(
+        "control_period_s = 0.03\n[streamer]\nclient_port = 0\nrate_hz = 200.0\n"
+        "[safety]\nstale_after_periods = 40.0\n[fake]\nenabled = true\n"
+    )
+    assert (
+        run_main(
+            [
+                "--config",
+                str(cfg),
+                "--controller",
+                "proportional",
+                "--cycles",
+                "20",
+                "--print-every",
+                "19",
+            ]
+        )
+        == 0
+    )
     out = capsys.readouterr().out
-    first, last = (float(line.split("e = ")[1].split()[0]) for line in out.splitlines()
-                   if "e = " in line)
+    first, last = (
+        float(line.split("e = ")[1].split()[0]) for line in out.splitlines() if "e = " in line
+    )
     assert last < 0.3 * first
     assert "holds by reason: none" in out
 

@@ -6,7 +6,12 @@ from pathlib import Path
 
 import pytest
 
-from cadet_ppl.dvrk.config import DvrkConfig, SafetyConfig, dvrk_config_from_mapping, load_dvrk_config
+from cadet_ppl.dvrk.config import (
+    DvrkConfig,
+    SafetyConfig,
+    dvrk_config_from_mapping,
+    load_dvrk_config,
+)
 
 EXAMPLE = """
 arm = "PSM2"
@@ -39,25 +44,36 @@ def test_load_example(tmp_path: Path) -> None:
     assert cfg.safety.workspace_max_m == (0.1, 0.1, 0.0)
     assert cfg.hand_eye.base_from_camera[0] == (0, -1, 0, 0.01)
     assert cfg.features.desired_target_mm == (1.0, 2.0)
-    assert cfg.u_max_mm == pytest.approx(5.0 / 2 ** 0.5)
+    assert cfg.u_max_mm == pytest.approx(5.0 / 2**0.5)
     assert DvrkConfig() == dvrk_config_from_mapping({})
 
 
-@pytest.mark.parametrize("data, match", [
-    ({"arms": "PSM1"}, "unknown field"),
-    ({"safety": {"u_max": 1}}, r"\[safety\]: unknown field"),
-    ({"control_period_s": -1}, "DvrkConfig.control_period_s"),
-    ({"streamer": {"client_port": 70000}}, "StreamerConfig.client_port"),
-    ({"safety": {"workspace_min_m": [0, 0, 0], "workspace_max_m": [1, 1, 0]}},
-     "SafetyConfig.workspace_max_m"),
-    ({"safety": {"workspace_min_m": [0, 0]}}, "SafetyConfig.workspace_min_m"),
-    ({"hand_eye": {"base_from_camera": [[2, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0],
-                                        [0, 0, 0, 1]]}}, "HandEyeConfig.base_from_camera"),
-    ({"features": {"source": "sam"}}, "FeatureConfig.source"),
-    ({"fake": {"loss": 1.0}}, "FakeConfig.loss"),
-    ({"action_dim": 4}, "DvrkConfig.action_dim"),
-    ({"safety": []}, "expected a table"),
-])
+@pytest.mark.parametrize(
+    "data, match",
+    [
+        ({"arms": "PSM1"}, "unknown field"),
+        ({"safety": {"u_max": 1}}, r"\[safety\]: unknown field"),
+        ({"control_period_s": -1}, "DvrkConfig.control_period_s"),
+        ({"streamer": {"client_port": 70000}}, "StreamerConfig.client_port"),
+        (
+            {"safety": {"workspace_min_m": [0, 0, 0], "workspace_max_m": [1, 1, 0]}},
+            "SafetyConfig.workspace_max_m",
+        ),
+        ({"safety": {"workspace_min_m": [0, 0]}}, "SafetyConfig.workspace_min_m"),
+        (
+            {
+                "hand_eye": {
+                    "base_from_camera": [[2, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]
+                }
+            },
+            "HandEyeConfig.base_from_camera",
+        ),
+        ({"features": {"source": "sam"}}, "FeatureConfig.source"),
+        ({"fake": {"loss": 1.0}}, "FakeConfig.loss"),
+        ({"action_dim": 4}, "DvrkConfig.action_dim"),
+        ({"safety": []}, "expected a table"),
+    ],
+)
 def test_bad_values_name_the_field(data: dict, match: str) -> None:
     with pytest.raises(ValueError, match=match):
         dvrk_config_from_mapping(data)

@@ -27,7 +27,8 @@ def _require(module: str, attr: str) -> Any:
 
 
 def test_coupled_trial_over_the_fake_identifies_the_mode_and_reduces_the_error(
-        rig: Any, h: Any) -> None:
+    rig: Any, h: Any
+) -> None:
     _require("cadet_ppl.controller", "CadetController")
     make_env = _require("sim2d", "make_env")
     trial = importlib.import_module("cadet_ppl.experiments.trial")

@@ -94,8 +94,9 @@ def test_one_datagram_per_read_command_every_period(fake_factory: Any, client: C
 def test_state_transitions_power_on_home_fault_recover(fake_factory: Any, client: Client) -> None:
     fake = fake_factory(send_to=client.address, home_duration_s=0.05)
     assert fake.state() == ("DISABLED", False, False)
-    client.send(fake, {"servo_cp": {"Goal": {"Translation": [0, 0, -0.09],
-                                             "Rotation": np.eye(3).tolist()}}})
+    client.send(
+        fake, {"servo_cp": {"Goal": {"Translation": [0, 0, -0.09], "Rotation": np.eye(3).tolist()}}}
+    )
     assert wait_for(lambda: any("ignored" in k for k in fake.rejected))
     client.send(fake, {"enable": ""})
     assert wait_for(lambda: fake.state()[0] == "ENABLED")
@@ -112,7 +113,8 @@ def test_state_transitions_power_on_home_fault_recover(fake_factory: Any, client
 
 
 def test_missing_goal_rejected_and_omitted_fields_keep_previous_value(
-        fake_factory: Any, client: Client) -> None:
+    fake_factory: Any, client: Client
+) -> None:
     fake = fake_factory(send_to=client.address, enabled=True, homed=True)
     client.send(fake, {"servo_cp": {"Velocity": [0, 0, 0]}})
     assert wait_for(lambda: any("missing Goal" in k for k in fake.rejected))
@@ -154,8 +156,7 @@ def test_reply_address_follows_the_last_sender(fake_factory: Any, client: Client
         other.sock.close()
 
 
-def test_measured_follows_setpoint_with_first_order_lag(fake_factory: Any, client: Client
-                                                         ) -> None:
+def test_measured_follows_setpoint_with_first_order_lag(fake_factory: Any, client: Client) -> None:
     fake = fake_factory(send_to=client.address, enabled=True, homed=True, lag_s=0.1)
     client.send(fake, goal([0.01, 0.0, -0.1], np.eye(3)))
     assert wait_for(lambda: len(fake.goals) == 1)
@@ -170,8 +171,10 @@ def test_measured_follows_setpoint_with_first_order_lag(fake_factory: Any, clien
 
 def test_move_cp_is_busy_until_it_arrives(fake_factory: Any, client: Client) -> None:
     fake = fake_factory(send_to=client.address, enabled=True, homed=True, move_speed_m_s=0.1)
-    client.send(fake, {"move_cp": {"Goal": {"Translation": [0.01, 0, -0.1],
-                                            "Rotation": np.eye(3).tolist()}}})
+    client.send(
+        fake,
+        {"move_cp": {"Goal": {"Translation": [0.01, 0, -0.1], "Rotation": np.eye(3).tolist()}}},
+    )
     assert wait_for(lambda: fake.state()[2])
     assert wait_for(lambda: not fake.state()[2])
     assert np.allclose(fake.setpoint_pose()[:3, 3], [0.01, 0, -0.1])
@@ -180,8 +183,13 @@ def test_move_cp_is_busy_until_it_arrives(fake_factory: Any, client: Client) -> 
 
 
 def test_injected_loss_and_latency(fake_factory: Any, client: Client) -> None:
-    fake = fake_factory(send_to=client.address, enabled=True, homed=True,
-                        network=NetworkConditions(latency_s=0.05, loss=0.2), seed=1)
+    fake = fake_factory(
+        send_to=client.address,
+        enabled=True,
+        homed=True,
+        network=NetworkConditions(latency_s=0.05, loss=0.2),
+        seed=1,
+    )
     t0 = time.monotonic()
     first = None
     while first is None and time.monotonic() - t0 < 1.0:

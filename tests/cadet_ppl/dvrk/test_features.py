@@ -18,8 +18,9 @@ from cadet_ppl.dvrk.features import (
     VideoFeatureSource,
 )
 
-cv2 = pytest.importorskip("cv2", reason="the video source needs opencv-python-headless "
-                                        "(pip install 'cadet[video]')")
+cv2 = pytest.importorskip(
+    "cv2", reason="the video source needs opencv-python-headless (pip install 'cadet[video]')"
+)
 
 PROXY = (20, 20, 70, 70)
 TARGET = (100, 30, 150, 80)
@@ -34,8 +35,9 @@ def texture(seed: int = 0, shape: tuple[int, int] = (120, 180)) -> np.ndarray:
 
 def shifted(img: np.ndarray, dx: float, dy: float) -> np.ndarray:
     m = np.float32([[1, 0, dx], [0, 1, dy]])
-    return cv2.warpAffine(img, m, (img.shape[1], img.shape[0]), flags=cv2.INTER_LINEAR,
-                          borderMode=cv2.BORDER_REFLECT)
+    return cv2.warpAffine(
+        img, m, (img.shape[1], img.shape[0]), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT
+    )
 
 
 class StubLink:
@@ -66,8 +68,9 @@ def test_lucas_kanade_tracks_a_known_shift_in_mm() -> None:
     img = texture()
     frames = [img] + [shifted(img, 1.5 * k, -0.75 * k) for k in range(1, 6)]
     calib = PixelCalibration(mm_per_px=0.2, origin_px=(90.0, 60.0))
-    src = VideoFeatureSource(frames, calib, RegionSegmenter(PROXY, TARGET),
-                             desired_target_mm=np.zeros(16))
+    src = VideoFeatureSource(
+        frames, calib, RegionSegmenter(PROXY, TARGET), desired_target_mm=np.zeros(16)
+    )
     first = src.reset(0)
     assert first.proxy_mm.shape == (8, 2) and not first.lost
     px = first.proxy_mm / 0.2 + (90.0, 60.0)
@@ -85,9 +88,10 @@ def test_occluded_region_is_detected_as_lost() -> None:
     img = texture(1)
     occluded = shifted(img, 1.0, 0.0)
     x0, y0, x1, y1 = TARGET
-    occluded[y0 - 15:y1 + 15, x0 - 15:x1 + 15] = 128  # an instrument covers the target
-    src = VideoFeatureSource([img, shifted(img, 0.5, 0.0), occluded], PixelCalibration(),
-                             RegionSegmenter(PROXY, TARGET))
+    occluded[y0 - 15 : y1 + 15, x0 - 15 : x1 + 15] = 128  # an instrument covers the target
+    src = VideoFeatureSource(
+        [img, shifted(img, 0.5, 0.0), occluded], PixelCalibration(), RegionSegmenter(PROXY, TARGET)
+    )
     src.reset(0)
     assert not src.read().lost
     frame = src.read()

@@ -34,23 +34,29 @@ def test_closed_loop_over_udp_converges_within_limits(rig: Any, h: Any) -> None:
     assert np.allclose(obs.grasp_offset_mm, scene.offset, atol=0.5)
 
 
-@pytest.mark.parametrize("network", [
-    NetworkConditions(loss=0.2),
-    NetworkConditions(latency_s=0.05),
-    NetworkConditions(latency_s=0.05, loss=0.2, reorder=0.1),
-], ids=["loss20", "latency50ms", "latency50ms+loss20+reorder10"])
-def test_loss_and_latency_keep_limits_and_converge(rig_factory: Any, h: Any,
-                                                   network: NetworkConditions) -> None:
+@pytest.mark.parametrize(
+    "network",
+    [
+        NetworkConditions(loss=0.2),
+        NetworkConditions(latency_s=0.05),
+        NetworkConditions(latency_s=0.05, loss=0.2, reorder=0.1),
+    ],
+    ids=["loss20", "latency50ms", "latency50ms+loss20+reorder10"],
+)
+def test_loss_and_latency_keep_limits_and_converge(
+    rig_factory: Any, h: Any, network: NetworkConditions
+) -> None:
     rig = rig_factory(network, seed=3)
     plant = h.make_plant(rig, h.LinearScene())
-    # 50 ms each way is ~3 cycles of dead time at this 30 ms test period: a lower gain
-    # keeps the delayed loop stable (a property of the loop, not of the adapter)
-    gain = 0.8 if network.latency_s == 0 else 0.3
-    errors, infos = h.run_trial(plant, 40, gain=gain)
+    # the plant settles each command (re-sending the last goal) before the frame, so
+    # the loop stays synchronous under latency: the same gain as the clean run
+    errors, infos = h.run_trial(plant, 30)
     h.assert_within_limits(rig.fake)
     assert errors[-1] < 0.2 * errors[0], (errors, plant.safety.fault_counts)
-    print(f"{network}: e {errors[0]:.1f} -> {errors[-1]:.2f} mm; "
-          f"holds {dict(plant.safety.fault_counts)}; dropped {dict(rig.fake.dropped)}")
+    print(
+        f"{network}: e {errors[0]:.1f} -> {errors[-1]:.2f} mm; "
+        f"holds {dict(plant.safety.fault_counts)}; dropped {dict(rig.fake.dropped)}"
+    )
 
 
 def test_fault_mid_trial_holds_reports_keeps_running_and_recovers(rig: Any, h: Any) -> None:
@@ -68,7 +74,7 @@ def test_fault_mid_trial_holds_reports_keeps_running_and_recovers(rig: Any, h: A
     errors, infos = h.run_trial(plant, 35, on_cycle=events)
     reasons = [i["hold_reason"] for i in infos]
     assert all(r is None for r in reasons[:fault_at])
-    held = reasons[fault_at + 1:recover_at]
+    held = reasons[fault_at + 1 : recover_at]
     assert held and all(r == "arm FAULT: PSM1: joint 2 power fault" for r in held)
     assert reasons[-1] is None  # resumed after power-on
     assert plant.safety.faults[0].reason == "arm FAULT: PSM1: joint 2 power fault"

@@ -13,9 +13,13 @@ from cadet_ppl.dvrk.backend import CartesianPose, OperatingState, make_pose, ort
 from cadet_ppl.dvrk.config import SafetyConfig
 from cadet_ppl.dvrk.safety import HandEye, SafetyLayer
 
-CFG = SafetyConfig(max_increment_m=0.005, workspace_min_m=(-0.05, -0.05, -0.15),
-                   workspace_max_m=(0.05, 0.05, -0.05), stale_after_periods=5.0,
-                   max_tracking_error_m=0.01)
+CFG = SafetyConfig(
+    max_increment_m=0.005,
+    workspace_min_m=(-0.05, -0.05, -0.15),
+    workspace_max_m=(0.05, 0.05, -0.05),
+    stale_after_periods=5.0,
+    max_tracking_error_m=0.01,
+)
 
 
 class Clock:
@@ -89,12 +93,19 @@ class StubBackend:
         pass
 
 
-def _layer(hand_eye: np.ndarray | None = None, pose: np.ndarray | None = None
-           ) -> tuple[SafetyLayer, StubBackend, Clock]:
+def _layer(
+    hand_eye: np.ndarray | None = None, pose: np.ndarray | None = None
+) -> tuple[SafetyLayer, StubBackend, Clock]:
     clock = Clock()
     backend = StubBackend(clock, pose)
-    layer = SafetyLayer(backend, CFG, HandEye(np.eye(4) if hand_eye is None else hand_eye),
-                        streamer_rate_hz=100.0, clock=clock, sleep=clock.sleep)
+    layer = SafetyLayer(
+        backend,
+        CFG,
+        HandEye(np.eye(4) if hand_eye is None else hand_eye),
+        streamer_rate_hz=100.0,
+        clock=clock,
+        sleep=clock.sleep,
+    )
     return layer, backend, clock
 
 
@@ -125,16 +136,27 @@ def test_target_is_kept_inside_the_workspace() -> None:
 def test_setpoint_outside_workspace_holds_without_moving() -> None:
     layer, backend, _ = _layer(pose=make_pose(np.eye(3), (0.2, 0.0, -0.1)))
     report = layer.step_camera(np.array([-0.001, 0.0, 0.0]), duration_s=0.02)
-    assert report.fault == "setpoint outside workspace" and backend.sent == [] and backend.holds == 1
+    assert (
+        report.fault == "setpoint outside workspace" and backend.sent == [] and backend.holds == 1
+    )
 
 
-@pytest.mark.parametrize("setup, reason", [
-    (lambda b: setattr(b, "state", OperatingState("DISABLED", True, False, 0.0)), "arm DISABLED"),
-    (lambda b: setattr(b, "state", OperatingState("ENABLED", False, False, 0.0)), "not homed"),
-    (lambda b: setattr(b, "state", OperatingState("ENABLED", True, True, 0.0)), "busy"),
-    (lambda b: setattr(b, "fresh", False), "stale"),
-    (lambda b: setattr(b, "measured", make_pose(np.eye(3), (0.0, 0.02, -0.1))), "tracking error"),
-])
+@pytest.mark.parametrize(
+    "setup, reason",
+    [
+        (
+            lambda b: setattr(b, "state", OperatingState("DISABLED", True, False, 0.0)),
+            "arm DISABLED",
+        ),
+        (lambda b: setattr(b, "state", OperatingState("ENABLED", False, False, 0.0)), "not homed"),
+        (lambda b: setattr(b, "state", OperatingState("ENABLED", True, True, 0.0)), "busy"),
+        (lambda b: setattr(b, "fresh", False), "stale"),
+        (
+            lambda b: setattr(b, "measured", make_pose(np.eye(3), (0.0, 0.02, -0.1))),
+            "tracking error",
+        ),
+    ],
+)
 def test_every_unsafe_condition_holds_and_reports_its_reason(setup: Any, reason: str) -> None:
     layer, backend, _ = _layer()
     setup(backend)
@@ -228,12 +250,14 @@ def test_after_a_hold_commands_resync_from_the_robot_setpoint() -> None:
 
 
 @settings(max_examples=300, deadline=None, database=None)
-@given(commands=st.lists(st.tuples(*[st.floats(-0.05, 0.05)] * 3), min_size=1, max_size=8),
-       start=st.tuples(st.floats(-0.05, 0.05), st.floats(-0.05, 0.05), st.floats(-0.15, -0.05)),
-       yaw=st.floats(-np.pi, np.pi))
+@given(
+    commands=st.lists(st.tuples(*[st.floats(-0.05, 0.05)] * 3), min_size=1, max_size=8),
+    start=st.tuples(st.floats(-0.05, 0.05), st.floats(-0.05, 0.05), st.floats(-0.15, -0.05)),
+    yaw=st.floats(-np.pi, np.pi),
+)
 def test_property_goals_never_leave_the_box_or_exceed_the_increment(
-        commands: list[tuple[float, float, float]], start: tuple[float, float, float],
-        yaw: float) -> None:
+    commands: list[tuple[float, float, float]], start: tuple[float, float, float], yaw: float
+) -> None:
     he = np.eye(4)
     he[:2, :2] = [[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]]
     layer, backend, _ = _layer(hand_eye=he, pose=make_pose(np.eye(3), start))
@@ -241,7 +265,7 @@ def test_property_goals_never_leave_the_box_or_exceed_the_increment(
     for c in commands:
         layer.step_camera(np.array(c), duration_s=0.03)
         cycle_start = prev
-        for goal in backend.sent[len(backend.sent) - 3:]:
+        for goal in backend.sent[len(backend.sent) - 3 :]:
             t = goal[:3, 3]
             assert np.all(t >= np.array(CFG.workspace_min_m) - 1e-12)
             assert np.all(t <= np.array(CFG.workspace_max_m) + 1e-12)

@@ -19,15 +19,26 @@ def _junk(rng: np.random.Generator) -> bytes:
     if kind == 1:
         return b'{"measured_cp": {"Position": {"Rotation": [[1,0,0],[0,1,0],[0,0,1]], "Tr'
     if kind == 2:
-        return json.dumps({"measured_cp": {"Position": {"Rotation": "eye", "Translation": [1]},
-                                           "Timestamp": "now", "Valid": 1}}).encode()
+        return json.dumps(
+            {
+                "measured_cp": {
+                    "Position": {"Rotation": "eye", "Translation": [1]},
+                    "Timestamp": "now",
+                    "Valid": 1,
+                }
+            }
+        ).encode()
     if kind == 3:
         return json.dumps({"operating_state": {"State": None, "IsHomed": "yes"}}).encode()
     return b'{"setpoint_cp": ' + b"[" * 600 + b"]" * 600 + b"}"
 
 
-@settings(max_examples=60, deadline=None, database=None,
-          suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+@settings(
+    max_examples=60,
+    deadline=None,
+    database=None,
+    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
+)
 @given(seed=st.integers(0, 2**31 - 1))
 def test_garbage_to_the_client_socket_never_stops_the_link(rig: Any, seed: int) -> None:
     rng = np.random.default_rng(seed)

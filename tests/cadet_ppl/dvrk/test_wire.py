@@ -27,28 +27,47 @@ def _pose(seed: int = 0) -> np.ndarray:
 
 
 def _valid_pose_datagram(name: str = "measured_cp", seed: int = 0) -> bytes:
-    return wire.encode({name: wire.pose_payload(_pose(seed), timestamp=12.5, valid=True,
-                                                reference_frame="PSM1_base", moving_frame="PSM1")})
+    return wire.encode(
+        {
+            name: wire.pose_payload(
+                _pose(seed),
+                timestamp=12.5,
+                valid=True,
+                reference_frame="PSM1_base",
+                moving_frame="PSM1",
+            )
+        }
+    )
 
 
 def test_pose_round_trip_and_worst_case_size_below_1024() -> None:
     pose = _pose(3)
-    payload = wire.pose_payload(pose, timestamp=1.25, valid=True, reference_frame="PSM1_base",
-                                moving_frame="PSM1")
-    got, ts, valid = wire.parse_pose(json.loads(wire.encode({"setpoint_cp": payload}))[
-        "setpoint_cp"])
+    payload = wire.pose_payload(
+        pose, timestamp=1.25, valid=True, reference_frame="PSM1_base", moving_frame="PSM1"
+    )
+    got, ts, valid = wire.parse_pose(
+        json.loads(wire.encode({"setpoint_cp": payload}))["setpoint_cp"]
+    )
     assert np.array_equal(got, pose) and ts == 1.25 and valid is True
     # the longest floats JSON can produce, long arm names: still one datagram
     worst = np.full((4, 4), -1.2345678901234567e-300)
-    worst_payload = wire.pose_payload(worst, timestamp=-1.2345678901234567e-300, valid=False,
-                                      reference_frame="SUJ_PSM3_base", moving_frame="SUJ_PSM3")
+    worst_payload = wire.pose_payload(
+        worst,
+        timestamp=-1.2345678901234567e-300,
+        valid=False,
+        reference_frame="SUJ_PSM3_base",
+        moving_frame="SUJ_PSM3",
+    )
     assert len(wire.encode({"measured_cp": worst_payload})) < wire.MAX_DATAGRAM_BYTES
     assert len(wire.goal_message("servo_cp", worst)) < wire.MAX_DATAGRAM_BYTES
 
 
 def test_state_accepts_name_or_enum_integer() -> None:
     assert wire.parse_state({"State": "ENABLED", "IsHomed": True, "IsBusy": False}) == (
-        "ENABLED", True, False)
+        "ENABLED",
+        True,
+        False,
+    )
     assert wire.parse_state({"State": 3, "IsHomed": False, "IsBusy": True})[0] == "FAULT"
     with pytest.raises(wire.DatagramError, match="State"):
         wire.parse_state({"State": "ON", "IsHomed": True, "IsBusy": False})
@@ -56,15 +75,18 @@ def test_state_accepts_name_or_enum_integer() -> None:
         wire.parse_state({"State": "ENABLED", "IsHomed": 1, "IsBusy": False})
 
 
-@pytest.mark.parametrize("data, match", [
-    (b"", "not JSON"),
-    (b"{", "not JSON"),
-    (b"[1, 2]", "non-empty JSON object"),
-    (b"{}", "non-empty JSON object"),
-    (b'{"measured_cp": NaN}', "non-standard"),
-    (b"\xff\xfe", "UTF-8"),
-    (b'{"a": "' + b"x" * 1100 + b'"}', "oversized"),
-])
+@pytest.mark.parametrize(
+    "data, match",
+    [
+        (b"", "not JSON"),
+        (b"{", "not JSON"),
+        (b"[1, 2]", "non-empty JSON object"),
+        (b"{}", "non-empty JSON object"),
+        (b'{"measured_cp": NaN}', "non-standard"),
+        (b"\xff\xfe", "UTF-8"),
+        (b'{"a": "' + b"x" * 1100 + b'"}', "oversized"),
+    ],
+)
 def test_decode_rejects(data: bytes, match: str) -> None:
     with pytest.raises(wire.DatagramError, match=match):
         wire.decode(data)
@@ -77,19 +99,26 @@ def test_encode_refuses_1024_bytes() -> None:
         wire.encode({"x": float("nan")})
 
 
-@pytest.mark.parametrize("mutate, match", [
-    (lambda p: p["Position"].pop("Rotation"), "Rotation"),
-    (lambda p: p["Position"].__setitem__("Translation", [0.0, 0.0]), "Translation"),
-    (lambda p: p["Position"].__setitem__("Translation", [0.0, True, 0.0]), "number"),
-    (lambda p: p["Position"].__setitem__("Translation", ["0", 0, 0]), "number"),
-    (lambda p: p["Position"].__setitem__("Rotation", [[2, 0, 0], [0, 1, 0], [0, 0, 1]]),
-     "rotation"),
-    (lambda p: p["Position"].__setitem__("Rotation", [[-1, 0, 0], [0, 1, 0], [0, 0, 1]]),
-     "rotation"),
-    (lambda p: p.__setitem__("Valid", "true"), "Valid"),
-    (lambda p: p.__setitem__("Timestamp", None), "Timestamp"),
-    (lambda p: p.__setitem__("Position", [1, 2, 3]), "object"),
-])
+@pytest.mark.parametrize(
+    "mutate, match",
+    [
+        (lambda p: p["Position"].pop("Rotation"), "Rotation"),
+        (lambda p: p["Position"].__setitem__("Translation", [0.0, 0.0]), "Translation"),
+        (lambda p: p["Position"].__setitem__("Translation", [0.0, True, 0.0]), "number"),
+        (lambda p: p["Position"].__setitem__("Translation", ["0", 0, 0]), "number"),
+        (
+            lambda p: p["Position"].__setitem__("Rotation", [[2, 0, 0], [0, 1, 0], [0, 0, 1]]),
+            "rotation",
+        ),
+        (
+            lambda p: p["Position"].__setitem__("Rotation", [[-1, 0, 0], [0, 1, 0], [0, 0, 1]]),
+            "rotation",
+        ),
+        (lambda p: p.__setitem__("Valid", "true"), "Valid"),
+        (lambda p: p.__setitem__("Timestamp", None), "Timestamp"),
+        (lambda p: p.__setitem__("Position", [1, 2, 3]), "object"),
+    ],
+)
 def test_parse_pose_rejects_wrong_types(mutate: Any, match: str) -> None:
     payload = json.loads(_valid_pose_datagram())["measured_cp"]
     mutate(payload)
@@ -99,16 +128,38 @@ def test_parse_pose_rejects_wrong_types(mutate: Any, match: str) -> None:
 
 # -- hypothesis fuzz of the parsers (called directly: fast) --------------------------------
 _json = st.recursive(
-    st.none() | st.booleans() | st.integers(-10**20, 10**20)
-    | st.floats(allow_nan=False, allow_infinity=False) | st.text(max_size=12),
-    lambda children: st.lists(children, max_size=4)
-    | st.dictionaries(st.text(max_size=12), children, max_size=4),
-    max_leaves=12)
-_names = st.sampled_from(["measured_cp", "setpoint_cp", "operating_state", "error", "servo_cp",
-                          "move_cp", "hold", "enable", "home", "state_command", "zzz"])
-_VALID = [_valid_pose_datagram("measured_cp", 1), _valid_pose_datagram("setpoint_cp", 2),
-          b'{"operating_state":{"State":"ENABLED","IsHomed":true,"IsBusy":false}}',
-          wire.goal_message("servo_cp", _pose(4)), b'{"hold":""}']
+    st.none()
+    | st.booleans()
+    | st.integers(-(10**20), 10**20)
+    | st.floats(allow_nan=False, allow_infinity=False)
+    | st.text(max_size=12),
+    lambda children: (
+        st.lists(children, max_size=4) | st.dictionaries(st.text(max_size=12), children, max_size=4)
+    ),
+    max_leaves=12,
+)
+_names = st.sampled_from(
+    [
+        "measured_cp",
+        "setpoint_cp",
+        "operating_state",
+        "error",
+        "servo_cp",
+        "move_cp",
+        "hold",
+        "enable",
+        "home",
+        "state_command",
+        "zzz",
+    ]
+)
+_VALID = [
+    _valid_pose_datagram("measured_cp", 1),
+    _valid_pose_datagram("setpoint_cp", 2),
+    b'{"operating_state":{"State":"ENABLED","IsHomed":true,"IsBusy":false}}',
+    wire.goal_message("servo_cp", _pose(4)),
+    b'{"hold":""}',
+]
 
 
 @st.composite
@@ -119,7 +170,7 @@ def _mutated(draw: Any) -> bytes:
         return base[: draw(st.integers(0, len(base) - 1))]
     if how == "flip":
         i = draw(st.integers(0, len(base) - 1))
-        return base[:i] + bytes([draw(st.integers(0, 255))]) + base[i + 1:]
+        return base[:i] + bytes([draw(st.integers(0, 255))]) + base[i + 1 :]
     message = json.loads(base)
     name = next(iter(message))
     payload = message[name]
@@ -180,7 +231,7 @@ def _random_json(rng: np.random.Generator, depth: int = 0) -> Any:
     if k == 1:
         return bool(rng.integers(0, 2))
     if k == 2:
-        return int(rng.integers(-2**62, 2**62)) * int(rng.choice([1, 10**6]))
+        return int(rng.integers(-(2**62), 2**62)) * int(rng.choice([1, 10**6]))
     if k == 3:
         return float(rng.normal() * 10.0 ** int(rng.integers(-300, 300)))
     if k == 4:
@@ -189,9 +240,12 @@ def _random_json(rng: np.random.Generator, depth: int = 0) -> Any:
         return str(rng.normal())
     if k in (6, 7):
         return [_random_json(rng, depth + 1) for _ in range(int(rng.integers(0, 4)))]
-    return {str(rng.choice(["Rotation", "Translation", "Goal", "Position", "Valid", "State",
-                            "x"])): _random_json(rng, depth + 1)
-            for _ in range(int(rng.integers(0, 4)))}
+    return {
+        str(
+            rng.choice(["Rotation", "Translation", "Goal", "Position", "Valid", "State", "x"])
+        ): _random_json(rng, depth + 1)
+        for _ in range(int(rng.integers(0, 4)))
+    }
 
 
 def _seeded_datagram(seed: int, kind: int) -> bytes:
@@ -210,32 +264,56 @@ def _seeded_datagram(seed: int, kind: int) -> bytes:
     if kind == 3:  # oversized: valid JSON padded past the streamer's buffer
         return base[:-1] + b" " * int(rng.integers(1024 - len(base), 1200)) + b"}"
     if kind == 4:
-        return json.dumps({str(rng.choice(["measured_cp", "setpoint_cp", "operating_state",
-                                           "error", "servo_cp", "hold", "q"])):
-                           _random_json(rng) for _ in range(int(rng.integers(1, 3)))}).encode()
+        return json.dumps(
+            {
+                str(
+                    rng.choice(
+                        [
+                            "measured_cp",
+                            "setpoint_cp",
+                            "operating_state",
+                            "error",
+                            "servo_cp",
+                            "hold",
+                            "q",
+                        ]
+                    )
+                ): _random_json(rng)
+                for _ in range(int(rng.integers(1, 3)))
+            }
+        ).encode()
     message = json.loads(base)
     name = next(iter(message))
     node, parent, key = message, None, name
     while isinstance(node, (dict, list)) and node and rng.random() < 0.75:
         parent = node
-        key = (sorted(node)[int(rng.integers(0, len(node)))] if isinstance(node, dict)
-               else int(rng.integers(0, len(node))))
+        key = (
+            sorted(node)[int(rng.integers(0, len(node)))]
+            if isinstance(node, dict)
+            else int(rng.integers(0, len(node)))
+        )
         node = node[key]
     assert parent is not None or key == name
     target = message if parent is None else parent
     if kind == 5 and isinstance(target, dict):
         del target[key]
     else:  # wrong type (kind 6: same value as a string or bool)
-        target[key] = (str(node) if rng.random() < 0.5 else True) if kind == 6 else \
-            _random_json(rng)
+        target[key] = (
+            (str(node) if rng.random() < 0.5 else True) if kind == 6 else _random_json(rng)
+        )
     return json.dumps(message).encode()
 
 
-@settings(max_examples=10_000, deadline=None, database=None,
-          suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@settings(
+    max_examples=10_000,
+    deadline=None,
+    database=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
+)
 @given(seed=st.integers(0, 2**32 - 1), kind=st.integers(0, 7))
 def test_fuzz_client_parser_10000_never_raises_or_stores_garbage(
-        parsers: tuple[SocketStreamerBackend, FakeSocketStreamer], seed: int, kind: int) -> None:
+    parsers: tuple[SocketStreamerBackend, FakeSocketStreamer], seed: int, kind: int
+) -> None:
     backend, _ = parsers
     data = _seeded_datagram(seed, kind)
     before = backend.stats["accepted"]
@@ -246,12 +324,20 @@ def test_fuzz_client_parser_10000_never_raises_or_stores_garbage(
     _check_latest(backend)
 
 
-@settings(max_examples=400, deadline=None, database=None,
-          suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large,
-                                 HealthCheck.function_scoped_fixture])
+@settings(
+    max_examples=400,
+    deadline=None,
+    database=None,
+    suppress_health_check=[
+        HealthCheck.too_slow,
+        HealthCheck.data_too_large,
+        HealthCheck.function_scoped_fixture,
+    ],
+)
 @given(data=_datagrams)
 def test_fuzz_client_parser_structured(
-        parsers: tuple[SocketStreamerBackend, FakeSocketStreamer], data: bytes) -> None:
+    parsers: tuple[SocketStreamerBackend, FakeSocketStreamer], data: bytes
+) -> None:
     backend, _ = parsers
     used = backend.handle_datagram(data, ("127.0.0.1", 9))
     if len(data) >= wire.MAX_DATAGRAM_BYTES:
@@ -260,10 +346,12 @@ def test_fuzz_client_parser_structured(
 
 
 def test_fuzz_corpus_is_mostly_rejected_and_valid_data_still_accepted(
-        parsers: tuple[SocketStreamerBackend, FakeSocketStreamer]) -> None:
+    parsers: tuple[SocketStreamerBackend, FakeSocketStreamer],
+) -> None:
     backend, _ = parsers
-    used = sum(backend.handle_datagram(_seeded_datagram(s, s % 8), ("127.0.0.1", 9))
-               for s in range(2000))
+    used = sum(
+        backend.handle_datagram(_seeded_datagram(s, s % 8), ("127.0.0.1", 9)) for s in range(2000)
+    )
     assert used < 400  # some mutations stay valid (e.g. a dropped AutomaticTimestamp)
     assert backend.handle_datagram(_VALID[0], ("127.0.0.1", 9))
     assert np.allclose(backend.measured_cp().pose, json_pose(_VALID[0]))
@@ -273,11 +361,16 @@ def json_pose(data: bytes) -> np.ndarray:
     return wire.parse_pose(json.loads(data)["measured_cp"])[0]
 
 
-@settings(max_examples=2_000, deadline=None, database=None,
-          suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@settings(
+    max_examples=2_000,
+    deadline=None,
+    database=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
+)
 @given(seed=st.integers(0, 2**32 - 1), kind=st.integers(0, 7))
 def test_fuzz_fake_parser_never_raises_and_only_accepts_numeric_goals(
-        parsers: tuple[SocketStreamerBackend, FakeSocketStreamer], seed: int, kind: int) -> None:
+    parsers: tuple[SocketStreamerBackend, FakeSocketStreamer], seed: int, kind: int
+) -> None:
     _, fake = parsers
     n = len(fake.goals)
     fake.handle_datagram(_seeded_datagram(seed, kind), ("127.0.0.1", 9))
