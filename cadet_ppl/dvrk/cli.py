@@ -1,0 +1,191 @@
+"""``cadet dvrk run`` and ``cadet dvrk fake``.
+
+``cadet dvrk run --config dvrk.toml`` builds the adapter from the config
+(:mod:`cadet_ppl.dvrk.config`; an optional ``[controller]`` table in the same
+file configures the controller) and runs the CADeT controller on it, printing
+one status line per ``--print-every`` cycles and every hold with its reason.
+``--controller proportional`` or ``hold`` replace CADeT by a link check.
+
+``cadet dvrk fake [--send-to HOST:PORT] [--listen-port PORT]`` runs a
+:class:`~cadet_ppl.dvrk.fake.FakeSocketStreamer`: like the real streamer's
+``ip``/``port`` setting it sends to ``--send-to``, prints the UDP port it listens
+on, and runs until interrupted (or ``--duration`` seconds).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+import tomllib
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cadet_ppl.dvrk.config import DvrkConfig, dvrk_config_from_mapping
+
+
+def _host_port(text: str) -> tuple[str, int]:
+    host, sep, port = text.rpartition(":")
+    if not sep or not host or not port.isdigit() or not 0 < int(port) <= 65535:
+        raise argparse.ArgumentTypeError(f"expected HOST:PORT, got {text!r}")
+    return host, int(port)
+
+
+def fake_main(argv: list[str]) -> int:
+    """``cadet dvrk fake``: a fake streamer process."""
+    from cadet_ppl.dvrk.fake import FakeSocketStreamer, NetworkConditions
+
+    ap = argparse.ArgumentParser(prog="cadet dvrk fake", description=__doc__.split("\n\n")[2])
+    ap.add_argument(
+        "--send-to",
+        type=_host_port,
+        default=("127.0.0.1", 48051),
+        help="client address the streamer sends to (its ip/port; default %(default)s)",
+    )
+    ap.add_argument("--listen-host", default="127.0.0.1")
+    ap.add_argument("--listen-port", type=int, default=0, help="UDP port to listen on (0: any)")
+    ap.add_argument("--arm", default="PSM1")
+    ap.add_argument("--rate-hz", type=float, default=100.0)
+    ap.add_argument("--lag-s", type=float, default=0.01)
+    ap.add_argument("--latency-s", type=float, default=0.0, help="one-way, each direction")
+    ap.add_argument("--loss", type=float, default=0.0)
+    ap.add_argument("--reorder", type=float, default=0.0)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--ready", action="store_true", help="start ENABLED and homed")
+    ap.add_argument("--duration", type=float, default=0.0, help="stop after S s (0: never)")
+    args = ap.parse_args(argv)
+    network = NetworkConditions(args.latency_s, args.loss, args.reorder)
+    with FakeSocketStreamer(
+        args.arm,
+        send_to=args.send_to,
+        listen_host=args.listen_host,
+        listen_port=args.listen_port,
+        rate_hz=args.rate_hz,
+        lag_s=args.lag_s,
+        network=network,
+        seed=args.seed,
+        enabled=args.ready,
+        homed=args.ready,
+    ) as fake:
+        host, port = fake.address
+        print(
+            f"fake {args.arm} streamer listening on {host}:{port}, "
+            f"sending to {args.send_to[0]}:{args.send_to[1]}",
+            flush=True,
+        )
+        t_end = time.monotonic() + args.duration if args.duration > 0 else float("inf")
+        try:
+            while time.monotonic() < t_end:
+                time.sleep(min(0.1, max(0.0, t_end - time.monotonic())))
+        except KeyboardInterrupt:
+            pass
+        state, homed, busy = fake.state()
+        print(
+            f"fake streamer stopped ({state}, homed={homed}); accepted {dict(fake.accepted)}, "
+            f"rejected {sum(fake.rejected.values())}",
+            flush=True,
+        )
+    return 0
+
+
+def _load(path: Path) -> tuple[DvrkConfig, dict[str, Any]]:
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"{path}: malformed TOML: {exc}") from exc
+    except OSError as exc:
+        raise ValueError(f"{path}: cannot read: {exc}") from exc
+    controller = data.pop("controller", {})
+    return dvrk_config_from_mapping(data.get("dvrk", data), source=str(path)), controller
+
+
+class ProportionalController:
+    """Link check: u = −gain · mean target error (camera frame), bounded by u_max."""
+
+    def __init__(self, desired_target: np.ndarray, u_max_mm: float, gain: float = 0.5) -> None:
+        self.p_d = np.asarray(desired_target, dtype=float).reshape(-1, 2)
+        self.u_max_mm = u_max_mm
+        self.gain = gain
+
+    def step(self, obs: Any) -> np.ndarray:
+        """One command (mm); zero on lost features."""
+        p = np.asarray(obs.target_features, dtype=float).reshape(-1, 2)
+        if np.isnan(p).any():
+            return np.zeros(2)
+        return np.clip(-self.gain * (p - self.p_d).mean(axis=0), -self.u_max_mm, self.u_max_mm)
+
+
+def _cadet(plant: Any, obs: Any, table: dict[str, Any], seed: int) -> Any:
+    """The CADeT controller for ``plant``, configured by the ``[controller]`` table."""
+    from cadet_ppl.config import CadetConfig, config_from_mapping
+
+    try:
+        from cadet_ppl.experiments.trial import TrialSpec, make_controller
+    except ImportError as exc:
+        raise ValueError(
+            f"--controller cadet needs cadet_ppl.controller ({exc}); "
+            "use --controller proportional or hold to check the link"
+        ) from exc
+    cfg = config_from_mapping(table, source="[controller]") if table else CadetConfig()
+    return make_controller(TrialSpec(config=cfg, seed=seed), plant, obs)
+
+
+def run_main(argv: list[str]) -> int:
+    """``cadet dvrk run``: CADeT on a dVRK (or on the in-process fake)."""
+    from cadet_ppl.dvrk.plant import open_dvrk_session
+
+    ap = argparse.ArgumentParser(prog="cadet dvrk run", description=__doc__.split("\n\n")[1])
+    ap.add_argument("--config", type=Path, required=True, help="dvrk.toml")
+    ap.add_argument("--controller", choices=("cadet", "proportional", "hold"), default="cadet")
+    ap.add_argument("--cycles", type=int, default=400, help="maximum control cycles")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--print-every", type=int, default=10)
+    args = ap.parse_args(argv)
+    config, controller_table = _load(args.config)
+    with open_dvrk_session(config) as session:
+        plant = session.plant
+        obs, _ = plant.reset_plant(args.seed)
+        if args.controller == "cadet":
+            ctrl = _cadet(plant, obs, controller_table, args.seed)
+        elif args.controller == "proportional":
+            ctrl = ProportionalController(plant.desired_target, plant.u_max_mm)
+        else:
+            ctrl = None
+        p_d = plant.desired_target
+        print(
+            f"dvrk run: {config.arm}, period {plant.control_period_s:g} s, "
+            f"u_max {plant.u_max_mm:.2f} mm, controller {args.controller}",
+            flush=True,
+        )
+        last_hold = None
+        try:
+            for k in range(args.cycles):
+                cmd = None if ctrl is None else ctrl.step(obs)
+                u = (
+                    np.zeros(plant.action_dim)
+                    if cmd is None
+                    else np.asarray(getattr(cmd, "u", cmd), dtype=float)
+                )
+                obs, info = plant.apply(u)
+                if info["hold_reason"] != last_hold:
+                    last_hold = info["hold_reason"]
+                    print(
+                        f"  cycle {k}: " + (f"HOLD — {last_hold}" if last_hold else "resumed"),
+                        flush=True,
+                    )
+                if args.print_every and k % args.print_every == 0:
+                    dist = np.linalg.norm((obs.target_features - p_d).reshape(-1, 2), axis=1)
+                    err = (
+                        float(dist[np.isfinite(dist)].mean())
+                        if np.isfinite(dist).any()
+                        else float("nan")
+                    )
+                    kind = getattr(cmd, "kind", "")
+                    print(f"  cycle {k}: e = {err:.2f} mm {kind}", flush=True)
+        except KeyboardInterrupt:
+            print("dvrk run: interrupted, holding", file=sys.stderr)
+        faults = plant.safety.fault_counts
+        print(f"dvrk run: done; holds by reason: {dict(faults) or 'none'}", flush=True)
+    return 0

@@ -1,0 +1,329 @@
+"""dVRK adapter configuration: frozen dataclasses loaded from ``dvrk.toml``.
+
+Example ``dvrk.toml`` (every key is optional; shown with its default)::
+
+    arm = "PSM1"
+    control_period_s = 0.1       # camera / controller rate
+    action_dim = 2
+    lost_frames_to_hold = 3
+    ready_timeout_s = 5.0
+    settle_tolerance_m = 0.0002
+    settle_timeout_s = 0.25
+
+    [streamer]
+    client_host = "127.0.0.1"    # the streamer's "ip" setting
+    client_port = 48051          # the streamer's "port" setting
+    streamer_host = ""           # "" = learn from the first datagram
+    streamer_port = 0
+    rate_hz = 100.0              # the streamer's Period = 0.01 s
+
+    [safety]
+    max_increment_m = 0.0075
+    workspace_min_m = [-0.08, -0.08, -0.18]
+    workspace_max_m = [0.08, 0.08, -0.04]
+    stale_after_periods = 5.0
+    max_tracking_error_m = 0.01
+
+    [hand_eye]                   # camera frame -> arm base frame (m)
+    base_from_camera = [[1,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]
+
+    [features]
+    source = "sim2d"             # or "video"
+    scenario = "pancreas"
+    mode = "coupled"
+
+    [fake]                       # an in-process FakeSocketStreamer instead of a robot
+    enabled = false
+
+Units are part of every field name; metres at this boundary, millimetres in the
+controller (the plant converts).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+FEATURE_SOURCES = ("sim2d", "video")
+
+
+def _bad(cls: str, name: str, value: Any, expected: str) -> ValueError:
+    return ValueError(f"{cls}.{name}={value!r}: expected {expected}")
+
+
+def _positive(obj: Any, *names: str) -> None:
+    for name in names:
+        v = getattr(obj, name)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+            raise _bad(type(obj).__name__, name, v, "a finite number > 0")
+
+
+def _port(obj: Any, name: str) -> None:
+    v = getattr(obj, name)
+    if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= 65535:
+        raise _bad(type(obj).__name__, name, v, "an integer port in [0, 65535]")
+
+
+def _vec(obj: Any, name: str, n: int) -> None:
+    v = getattr(obj, name)
+    ok = (
+        isinstance(v, tuple)
+        and len(v) == n
+        and all(
+            isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in v
+        )
+    )
+    if not ok:
+        raise _bad(type(obj).__name__, name, v, f"{n} finite numbers")
+
+
+@dataclass(frozen=True)
+class StreamerConfig:
+    """Where the sawSocketStreamer is and how fast it streams."""
+
+    client_host: str = "127.0.0.1"
+    """Local address the streamer sends to (its ``ip`` setting)."""
+    client_port: int = 48051
+    """Local UDP port the streamer sends to (its ``port`` setting); 0 = any free port."""
+    streamer_host: str = ""
+    """The streamer's host; "" = learn it from the first datagram (any host accepted)."""
+    streamer_port: int = 0
+    """The streamer's UDP port, if known; 0 = learn it from the first datagram."""
+    rate_hz: float = 100.0
+    """Streamer rate (1 / its ``Period``): how often read-commands arrive and servo_cp is sent."""
+
+    def __post_init__(self) -> None:
+        _port(self, "client_port")
+        _port(self, "streamer_port")
+        _positive(self, "rate_hz")
+
+
+@dataclass(frozen=True)
+class SafetyConfig:
+    """Limits the safety layer enforces on every command (SI units, base frame)."""
+
+    max_increment_m: float = 0.0075
+    """Euclidean bound on one control cycle's translation increment (m). The plant
+    advertises u_max_mm = 1000·max_increment_m/√action_dim to the controller, so
+    any command within the controller's |u|_∞ bound passes unclamped."""
+    workspace_min_m: tuple[float, float, float] = (-0.08, -0.08, -0.18)
+    """Lower corner of the allowed tool-tip box in the base frame (m)."""
+    workspace_max_m: tuple[float, float, float] = (0.08, 0.08, -0.04)
+    """Upper corner of the allowed tool-tip box in the base frame (m)."""
+    stale_after_periods: float = 5.0
+    """Measurements older than this many streamer periods are stale → hold."""
+    max_tracking_error_m: float = 0.01
+    """|measured_cp − setpoint_cp| beyond this (m) is a fault → hold."""
+
+    def __post_init__(self) -> None:
+        _positive(self, "max_increment_m", "stale_after_periods", "max_tracking_error_m")
+        _vec(self, "workspace_min_m", 3)
+        _vec(self, "workspace_max_m", 3)
+        if not all(lo < hi for lo, hi in zip(self.workspace_min_m, self.workspace_max_m)):
+            raise _bad(
+                "SafetyConfig",
+                "workspace_max_m",
+                self.workspace_max_m,
+                "every component > workspace_min_m",
+            )
+
+
+@dataclass(frozen=True)
+class HandEyeConfig:
+    """The hand-eye registration: the camera frame expressed in the arm's base frame."""
+
+    base_from_camera: tuple[tuple[float, ...], ...] = (
+        (1.0, 0.0, 0.0, 0.0),
+        (0.0, 1.0, 0.0, 0.0),
+        (0.0, 0.0, 1.0, 0.0),
+        (0.0, 0.0, 0.0, 1.0),
+    )
+    """4×4 transform T_base←camera (translation in m); rows. Its rotation must be orthonormal."""
+
+    def __post_init__(self) -> None:
+        t = np.asarray(self.base_from_camera, dtype=float)
+        if t.shape != (4, 4) or not np.all(np.isfinite(t)):
+            raise _bad(
+                "HandEyeConfig", "base_from_camera", self.base_from_camera, "a finite 4x4 matrix"
+            )
+        r = t[:3, :3]
+        if (
+            np.max(np.abs(r.T @ r - np.eye(3))) > 1e-6
+            or np.linalg.det(r) <= 0
+            or np.any(t[3] != (0, 0, 0, 1))
+        ):
+            raise _bad(
+                "HandEyeConfig",
+                "base_from_camera",
+                self.base_from_camera,
+                "a rigid transform (orthonormal rotation, last row 0 0 0 1)",
+            )
+
+
+@dataclass(frozen=True)
+class FeatureConfig:
+    """Which :class:`~cadet_ppl.dvrk.features.FeatureSource` provides g_t and p_t."""
+
+    source: str = "sim2d"
+    """sim2d (a simulated scene driven by the fake) or video (OpenCV Lucas–Kanade)."""
+    scenario: str = "pancreas"
+    """sim2d: scenario name passed to ``sim2d.make_env``."""
+    mode: str = "coupled"
+    """sim2d: latent transmission mode of the scene."""
+    seed: int = 0
+    """sim2d: scene seed."""
+    video: str = ""
+    """video: a file path, or a camera index as a string ("0")."""
+    proxy_region_px: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+    """video: proxy region (x0, y0, x1, y1) in pixels, where proxy points are chosen."""
+    target_region_px: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+    """video: target region (x0, y0, x1, y1) in pixels."""
+    n_points: int = 8
+    """video: points tracked per region."""
+    mm_per_px: float = 0.1
+    """video: pixel-to-mm scale of the (planar) calibration."""
+    origin_px: tuple[float, float] = (0.0, 0.0)
+    """video: pixel that maps to the camera-frame origin (mm)."""
+    desired_target_mm: tuple[float, ...] = ()
+    """video: p_d, the desired target features (mm, flattened); sim2d takes the scene's."""
+
+    def __post_init__(self) -> None:
+        if self.source not in FEATURE_SOURCES:
+            raise _bad("FeatureConfig", "source", self.source, f"one of {FEATURE_SOURCES}")
+        if (
+            isinstance(self.n_points, bool)
+            or not isinstance(self.n_points, int)
+            or self.n_points < 1
+        ):
+            raise _bad("FeatureConfig", "n_points", self.n_points, "an integer >= 1")
+        _positive(self, "mm_per_px")
+        _vec(self, "proxy_region_px", 4)
+        _vec(self, "target_region_px", 4)
+        _vec(self, "origin_px", 2)
+        _vec(self, "desired_target_mm", len(self.desired_target_mm))
+
+
+@dataclass(frozen=True)
+class FakeConfig:
+    """An in-process :class:`~cadet_ppl.dvrk.fake.FakeSocketStreamer` (no robot needed)."""
+
+    enabled: bool = False
+    """Start a fake streamer on 127.0.0.1 and drive the sim2d scene through it."""
+    lag_s: float = 0.01
+    """First-order lag of the arm's measured pose behind its setpoint (s)."""
+    latency_s: float = 0.0
+    """One-way network latency injected in each direction (s)."""
+    loss: float = 0.0
+    """Probability of dropping each datagram, each direction."""
+    reorder: float = 0.0
+    """Probability of delaying a datagram past later ones."""
+    seed: int = 0
+    """Seed of the injected network faults."""
+
+    def __post_init__(self) -> None:
+        _positive(self, "lag_s")
+        if not 0.0 <= self.latency_s < 1.0:
+            raise _bad("FakeConfig", "latency_s", self.latency_s, "a number in [0, 1) s")
+        for name in ("loss", "reorder"):
+            if not 0.0 <= getattr(self, name) < 1.0:
+                raise _bad("FakeConfig", name, getattr(self, name), "a probability in [0, 1)")
+
+
+@dataclass(frozen=True)
+class DvrkConfig:
+    """Everything ``cadet dvrk run`` needs."""
+
+    arm: str = "PSM1"
+    """dVRK arm name (the streamer's component, e.g. PSM1)."""
+    control_period_s: float = 0.1
+    """Controller cycle (the camera rate); each command is spread over it at the streamer rate."""
+    action_dim: int = 2
+    """m: controller command dimension (camera-frame x, y; z is held)."""
+    lost_frames_to_hold: int = 3
+    """k: hold after this many consecutive frames with lost features."""
+    ready_timeout_s: float = 5.0
+    """How long ``reset_plant`` waits for a fresh, ENABLED, homed arm (s)."""
+    settle_tolerance_m: float = 2e-4
+    """After each command, wait until the measured pose is this close to the last goal (m)."""
+    settle_timeout_s: float = 0.25
+    """... but at most this long (s); then read the frame anyway."""
+    streamer: StreamerConfig = field(default_factory=StreamerConfig)
+    """The sawSocketStreamer link."""
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
+    """Command limits."""
+    hand_eye: HandEyeConfig = field(default_factory=HandEyeConfig)
+    """Camera-to-base registration."""
+    features: FeatureConfig = field(default_factory=FeatureConfig)
+    """The feature source."""
+    fake: FakeConfig = field(default_factory=FakeConfig)
+    """Optional in-process fake streamer."""
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.arm, str) or not self.arm:
+            raise _bad("DvrkConfig", "arm", self.arm, "a non-empty string")
+        _positive(
+            self, "control_period_s", "ready_timeout_s", "settle_tolerance_m", "settle_timeout_s"
+        )
+        for name in ("action_dim", "lost_frames_to_hold"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise _bad("DvrkConfig", name, v, "an integer >= 1")
+        if self.action_dim not in (2, 3):
+            raise _bad("DvrkConfig", "action_dim", self.action_dim, "2 or 3")
+
+    @property
+    def u_max_mm(self) -> float:
+        """The per-cycle |u|_∞ bound (mm) the plant advertises to the controller."""
+        return 1000.0 * self.safety.max_increment_m / math.sqrt(self.action_dim)
+
+
+_SECTIONS = {
+    "streamer": StreamerConfig,
+    "safety": SafetyConfig,
+    "hand_eye": HandEyeConfig,
+    "features": FeatureConfig,
+    "fake": FakeConfig,
+}
+
+
+def _tuples(value: Any) -> Any:
+    return tuple(_tuples(v) for v in value) if isinstance(value, list) else value
+
+
+def _build(cls: type, data: Any, where: str) -> Any:
+    if not isinstance(data, dict):
+        raise ValueError(f"{where}: expected a table, got {type(data).__name__}")
+    known = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - known)
+    if unknown:
+        raise ValueError(f"{where}: unknown field(s) {unknown}; known: {sorted(known)}")
+    kwargs = {}
+    for key, value in data.items():
+        if cls is DvrkConfig and key in _SECTIONS:
+            kwargs[key] = _build(_SECTIONS[key], value, f"{where}[{key}]")
+        else:
+            kwargs[key] = _tuples(value)
+    return cls(**kwargs)
+
+
+def dvrk_config_from_mapping(data: dict[str, Any], *, source: str = "dvrk config") -> DvrkConfig:
+    """Build a :class:`DvrkConfig` from nested mappings; unknown keys are an error."""
+    return _build(DvrkConfig, data, source)
+
+
+def load_dvrk_config(path: str | Path) -> DvrkConfig:
+    """Load ``dvrk.toml`` (a ``[dvrk]`` table, or the top level)."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"{path}: malformed TOML: {exc}") from exc
+    except OSError as exc:
+        raise ValueError(f"{path}: cannot read: {exc}") from exc
+    return dvrk_config_from_mapping(data.get("dvrk", data), source=str(path))

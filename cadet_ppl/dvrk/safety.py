@@ -1,0 +1,329 @@
+"""The safety layer between the controller and any :class:`CrtkBackend`.
+
+Every command passes through :meth:`SafetyLayer.step_camera`, which
+
+1. refuses to move unless the arm is ENABLED, homed and not busy, and its
+   ``measured_cp``/``setpoint_cp`` are valid, fresh (younger than
+   ``stale_after_periods`` streamer periods, device timestamp advancing), within
+   ``max_tracking_error_m`` of each other and inside the workspace;
+2. maps the camera-frame increment to the base frame with the hand-eye
+   transform (:class:`HandEye`);
+3. clamps its translation to ``max_increment_m`` and keeps the target inside
+   the workspace box (the box is convex and the start is inside it, so the
+   clipped increment is never longer than the clamped one);
+4. applies it to the **setpoint**, not the measured pose (so tracking lag is not
+   integrated), with the setpoint rotation re-orthonormalised and kept fixed;
+5. spreads it over the control period as ``servo_cp`` goals at the streamer
+   rate, re-checking 1 before each one.
+
+Staleness gets one grace window (``stale_after_periods``) at the start of a
+cycle before it counts as a fault: after a long controller step the receive
+thread may still be draining the socket.
+
+Any failed check holds the arm (``hold``), logs the reason at WARNING, and
+records it in :attr:`SafetyLayer.faults` (for the trial log and the console).
+After a hold the next command re-synchronises from the robot's setpoint.
+
+Departure, documented: between holds the increments are accumulated on the
+last goal this layer sent rather than on the streamed ``setpoint_cp``, as long
+as the streamed setpoint is (within ``ECHO_TOLERANCE_M``) one of the goals sent
+in the last ``ECHO_HISTORY_S`` — i.e. the robot is following this layer. Under
+network latency the echoed setpoint lags the last goal, and applying the
+increment to the echo would step the arm backwards at the start of every cycle.
+Any other setpoint (a hold, a joint limit, someone else moving the arm) makes
+the layer re-synchronise from the robot's setpoint.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections import Counter, deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from cadet_ppl.dvrk.backend import CrtkBackend, make_pose, orthonormalize
+from cadet_ppl.dvrk.config import SafetyConfig
+
+log = logging.getLogger(__name__)
+
+ECHO_TOLERANCE_M = 2e-4
+"""How close the streamed setpoint must be to a recent goal to count as its echo (m)."""
+ECHO_HISTORY_S = 1.0
+"""How far back goals are remembered for the echo test (s)."""
+
+
+@dataclass(frozen=True)
+class HandEye:
+    """The camera frame in the arm's base frame: T_base←camera (4×4, translation in m).
+
+    The controller's commands and features are in the camera frame (mm in the
+    plant, m here); only rotations apply to increments, the full transform to points.
+    """
+
+    base_from_camera: NDArray[np.float64]
+
+    def __post_init__(self) -> None:
+        t = np.asarray(self.base_from_camera, dtype=float)
+        if t.shape != (4, 4) or not np.all(np.isfinite(t)):
+            raise ValueError("HandEye.base_from_camera: expected a finite 4x4 matrix")
+        object.__setattr__(self, "base_from_camera", t)
+
+    @property
+    def rotation(self) -> NDArray[np.float64]:
+        """R_base←camera, shape (3, 3)."""
+        return self.base_from_camera[:3, :3]
+
+    def increment_to_base(self, d_camera_m: NDArray[np.float64]) -> NDArray[np.float64]:
+        """A camera-frame displacement (3,) (m) in the base frame (3,)."""
+        return self.rotation @ np.asarray(d_camera_m, dtype=float)
+
+    def increment_to_camera(self, d_base_m: NDArray[np.float64]) -> NDArray[np.float64]:
+        """A base-frame displacement (3,) (m) in the camera frame (3,)."""
+        return self.rotation.T @ np.asarray(d_base_m, dtype=float)
+
+    def points_to_base(self, points_camera_m: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Camera-frame points (N, 3) (m) in the base frame (N, 3)."""
+        p = np.atleast_2d(np.asarray(points_camera_m, dtype=float))
+        return p @ self.rotation.T + self.base_from_camera[:3, 3]
+
+
+@dataclass(frozen=True)
+class Fault:
+    """One hold: local monotonic time (s) and the reason shown to the operator."""
+
+    time_s: float
+    reason: str
+
+
+@dataclass
+class StepReport:
+    """What one control cycle's command became.
+
+    Attributes:
+        sent: servo_cp goals sent this cycle.
+        increment_base_m: the increment actually commanded (base frame, m), (3,).
+        clamped: the increment was shortened to ``max_increment_m``.
+        clipped: the target was moved back inside the workspace box.
+        fault: the reason the arm was held this cycle, or None.
+    """
+
+    sent: int = 0
+    increment_base_m: NDArray[np.float64] = field(default_factory=lambda: np.zeros(3))
+    clamped: bool = False
+    clipped: bool = False
+    fault: str | None = None
+
+
+class SafetyLayer:
+    """Gatekeeper of every motion command; see the module docstring.
+
+    Args:
+        backend: the robot link.
+        config: the limits.
+        hand_eye: camera-to-base registration.
+        streamer_rate_hz: rate of servo_cp goals (and of the incoming stream).
+        clock, sleep: injectable for tests.
+    """
+
+    def __init__(
+        self,
+        backend: CrtkBackend,
+        config: SafetyConfig,
+        hand_eye: HandEye,
+        streamer_rate_hz: float,
+        *,
+        clock: Callable[[], float] = time.monotonic,
+        sleep: Callable[[float], None] = time.sleep,
+    ) -> None:
+        if not (math.isfinite(streamer_rate_hz) and streamer_rate_hz > 0):
+            raise ValueError(f"streamer_rate_hz={streamer_rate_hz!r}: expected a number > 0")
+        self.backend = backend
+        self.config = config
+        self.hand_eye = hand_eye
+        self.rate_hz = float(streamer_rate_hz)
+        self.stale_after_s = config.stale_after_periods / self.rate_hz
+        self._clock = clock
+        self._sleep = sleep
+        self._lo = np.asarray(config.workspace_min_m, dtype=float)
+        self._hi = np.asarray(config.workspace_max_m, dtype=float)
+        self._goal: NDArray[np.float64] | None = None
+        self._recent: deque[tuple[float, NDArray[np.float64]]] = deque()
+        self._ts: tuple[float, float] | None = None  # (device timestamp, local time it changed)
+        self.faults: list[Fault] = []
+        """Every change of hold reason, in order."""
+        self.fault_counts: Counter[str] = Counter()
+        """How many cycles/sub-steps were held, by reason."""
+        self.holding: str | None = None
+        """The current hold reason, or None while commands flow."""
+
+    # -- checks -------------------------------------------------------------------------
+    def check(self) -> str | None:
+        """Why the arm may not be commanded now, or None if it may."""
+        b = self.backend
+        st = b.operating_state()
+        if st is None:
+            return "no operating_state received"
+        if st.state != "ENABLED":
+            err = b.last_error()
+            return f"arm {st.state}" + (f": {err[0]}" if err else "")
+        if not st.is_homed:
+            return "arm not homed"
+        if st.is_busy:
+            return "arm busy"
+        now = self._clock()
+        meas, sp = b.measured_cp(), b.setpoint_cp()
+        for name, reading in (("measured_cp", meas), ("setpoint_cp", sp)):
+            if reading is None:
+                return f"no {name} received"
+            if not reading.valid:
+                return f"{name} invalid"
+            age = now - reading.received_at
+            if age > self.stale_after_s:
+                return f"{name} stale ({1000 * age:.0f} ms old)"
+        assert meas is not None and sp is not None
+        if self._ts is None or meas.timestamp != self._ts[0]:
+            self._ts = (meas.timestamp, now)
+        elif now - self._ts[1] > self.stale_after_s:
+            return "measured_cp timestamp not advancing"
+        err_m = float(np.linalg.norm(meas.translation - sp.translation))
+        if err_m > self.config.max_tracking_error_m:
+            return f"tracking error {1000 * err_m:.1f} mm"
+        if np.any(sp.translation < self._lo - 1e-9) or np.any(sp.translation > self._hi + 1e-9):
+            return "setpoint outside workspace"
+        return None
+
+    def wait_ready(self, timeout_s: float) -> str | None:
+        """Poll :meth:`check` until it passes or ``timeout_s`` elapses; the last reason."""
+        deadline = self._clock() + timeout_s
+        while True:
+            reason = self.check()
+            if reason is None or self._clock() >= deadline:
+                return reason
+            self._sleep(1.0 / self.rate_hz)
+
+    # -- actions ------------------------------------------------------------------------
+    def hold(self, reason: str) -> None:
+        """Send ``hold``, log and record ``reason``; the next command re-synchronises."""
+        self.backend.hold()
+        self._goal = None
+        self._recent.clear()
+        self.fault_counts[reason] += 1
+        if reason != self.holding:
+            self.faults.append(Fault(self._clock(), reason))
+            log.warning("%s: HOLD — %s", getattr(self.backend, "arm", "arm"), reason)
+        self.holding = reason
+
+    def _start_goal(self) -> NDArray[np.float64]:
+        sp = self.backend.setpoint_cp()
+        assert sp is not None
+        now = self._clock()
+        while self._recent and now - self._recent[0][0] > ECHO_HISTORY_S:
+            self._recent.popleft()
+        if self._goal is not None and self._recent:
+            sent = np.array([p for _, p in self._recent])
+            if np.min(np.linalg.norm(sent - sp.translation, axis=1)) <= ECHO_TOLERANCE_M:
+                return self._goal
+            log.info(
+                "%s: setpoint_cp is not a recent goal; re-synchronising",
+                getattr(self.backend, "arm", "arm"),
+            )
+        self._recent.clear()
+        self._recent.append((now, sp.translation.copy()))  # the base of the coming goals
+        return make_pose(orthonormalize(sp.rotation), sp.translation)
+
+    def step_camera(self, d_camera_m: NDArray[np.float64], duration_s: float) -> StepReport:
+        """Command a camera-frame translation increment (3,) (m) over ``duration_s``."""
+        d = np.asarray(d_camera_m, dtype=float)
+        if d.shape != (3,) or not np.all(np.isfinite(d)):
+            reason = "non-finite or mis-shaped command"
+            self.hold(reason)
+            return StepReport(fault=reason)
+        return self.step_base(self.hand_eye.increment_to_base(d), duration_s)
+
+    def step_base(self, d_base_m: NDArray[np.float64], duration_s: float) -> StepReport:
+        """Command a base-frame translation increment (3,) (m) over ``duration_s``."""
+        d = np.asarray(d_base_m, dtype=float)
+        report = StepReport()
+        reason = self.check()
+        if reason is not None and ("stale" in reason or "timestamp" in reason):
+            # grace: the receive thread may just be catching up (e.g. after a long,
+            # GIL-holding controller step); wait one staleness window for fresh data
+            reason = self.wait_ready(self.stale_after_s)
+        if d.shape != (3,) or not np.all(np.isfinite(d)):
+            reason = "non-finite or mis-shaped command"
+        if reason is not None:
+            self.hold(reason)
+            report.fault = reason
+            return report
+        if self.holding is not None:
+            log.info(
+                "%s: resuming after hold (%s)", getattr(self.backend, "arm", "arm"), self.holding
+            )
+            self.holding = None
+        start = self._start_goal()
+        p0 = start[:3, 3].copy()
+        norm = float(np.linalg.norm(d))
+        if norm > self.config.max_increment_m:
+            d = d * (self.config.max_increment_m / norm)
+            report.clamped = True
+        target = np.clip(p0 + d, self._lo, self._hi)
+        report.clipped = bool(np.any(target != p0 + d))
+        d = target - p0
+        n = max(1, round(duration_s * self.rate_hz))
+        t0 = self._clock()
+        for k in range(1, n + 1):
+            if k > 1:
+                reason = self.check()
+                if reason is not None:
+                    self.hold(reason)
+                    report.fault = reason
+                    return report
+            goal = make_pose(start[:3, :3], p0 + d * (k / n))
+            self.backend.servo_cp(goal)
+            self._goal = goal
+            self._recent.append((self._clock(), goal[:3, 3].copy()))
+            report.sent = k
+            report.increment_base_m = d * (k / n)
+            wait = t0 + k / self.rate_hz - self._clock()
+            if wait > 0:
+                self._sleep(wait)
+        return report
+
+    def settle(self, timeout_s: float, tolerance_m: float) -> tuple[bool, str | None]:
+        """Wait until the arm has reached the last goal; re-send it meanwhile.
+
+        Done when the streamed setpoint equals the last goal (within
+        ``ECHO_TOLERANCE_M``: the robot received it) and the measured pose is within
+        ``tolerance_m`` of it. The goal is re-sent every streamer period (servo_cp
+        goals are absolute, so a lost datagram is simply replaced). Returns
+        ``(settled, fault)``; a failed check holds as in :meth:`step_base`.
+        """
+        if self._goal is None:
+            return True, None
+        target = self._goal[:3, 3]
+        deadline = self._clock() + timeout_s
+        while True:
+            reason = self.check()
+            if reason is not None:
+                self.hold(reason)
+                return False, reason
+            sp, meas = self.backend.setpoint_cp(), self.backend.measured_cp()
+            assert sp is not None and meas is not None
+            if (
+                np.linalg.norm(sp.translation - target) <= ECHO_TOLERANCE_M
+                and np.linalg.norm(meas.translation - target) <= tolerance_m
+            ):
+                return True, None
+            if self._clock() >= deadline:
+                return False, None
+            self._sleep(1.0 / self.rate_hz)
+            self.backend.servo_cp(self._goal)
+
+    def last_fault(self) -> str | None:
+        """The most recent hold reason (None if there never was one)."""
+        return self.faults[-1].reason if self.faults else None
