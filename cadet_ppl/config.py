@@ -79,6 +79,10 @@ class CadetConfig:
     variant: str = "full"
     """Component-ablation variant (§VII-F): full, no_mode_conditioning, hard_mode_mpc,
     jacobian_coupling, direct_gp_update (§VII-E)."""
+    response_action: str = "applied"
+    """Which action a response is attributed to: "applied" (the measured change of
+    the grasper offset; equals the command whenever the plant executes it) or
+    "commanded" (the paper's literal u_t). See CadetController._response_action."""
     max_cycles: int = 400
     """Trial time limit in control cycles."""
     extra: dict[str, Any] = field(default_factory=dict, compare=False, hash=False)
@@ -135,6 +139,8 @@ def _check_config(c: CadetConfig) -> None:
         raise bad("belief_backend", f"one of {', '.join(BELIEF_BACKENDS)}")
     if c.planner not in PLANNER_BACKENDS:
         raise bad("planner", f"one of {', '.join(PLANNER_BACKENDS)}")
+    if c.response_action not in ("applied", "commanded"):
+        raise bad("response_action", "'applied' or 'commanded'")
     if c.variant not in VARIANTS:
         raise bad("variant", f"one of {', '.join(VARIANTS)}")
 

@@ -165,12 +165,14 @@ class CadetController:
             )
         self.n_lost = 0
         if self._prev is not None:
-            self._digest(
-                self._last_u,
-                g - self._prev.proxy_features,
-                p - self._prev.target_features,
-                self._prev.proxy_features,
-            )
+            u_resp = self._response_action(obs)
+            if u_resp is not None:
+                self._digest(
+                    u_resp,
+                    g - self._prev.proxy_features,
+                    p - self._prev.target_features,
+                    self._prev.proxy_features,
+                )
         self._prev = Observation(
             g.copy(), p.copy(), obs.time_s, np.asarray(obs.grasp_offset_mm, dtype=float).copy()
         )
@@ -188,6 +190,28 @@ class CadetController:
         return cmd
 
     # ------------------------------------------------------------ observation
+    def _response_action(self, obs: Observation) -> Array | None:
+        """The action the response 𝒴_{t−1} answers (u in eqs. L=0–L=2).
+
+        ``response_action = "commanded"`` is the paper's literal u_{t−1}.
+        ``"applied"`` (default) uses the measured change of the grasper offset,
+        which equals u_{t−1} whenever the plant executes it and otherwise keeps
+        a clipped or refused command (a workspace limit, a robot hold) from
+        reading as an attenuated, i.e. Blocked, response. A command the plant
+        refused outright (offset unchanged) carries no information: the cycle
+        is not digested.
+        """
+        if self.config.response_action == "commanded" or self._prev is None:
+            return self._last_u
+        off = np.asarray(obs.grasp_offset_mm, dtype=float)
+        prev = self._prev.grasp_offset_mm
+        if off.shape != (self.m,) or not np.all(np.isfinite(off)):
+            return self._last_u
+        applied = off - prev
+        if np.linalg.norm(applied) < 1e-9 < np.linalg.norm(self._last_u):
+            return None
+        return applied
+
     def _digest(self, u: Array, dg: Array, dp: Array, g_prev: Array) -> None:
         """Bayes update, gate and GP update from one response (Algorithm 1, lines 13–21)."""
         if self.proxy_jacobian is not None:

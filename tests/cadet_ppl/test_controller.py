@@ -72,3 +72,25 @@ def test_bad_observation_shape():
         ctrl.step(Observation(np.zeros(10), np.zeros(8), 0.0, np.zeros(2)))
     with pytest.raises(ValueError, match="p_desired"):
         CadetController(CFG, n_g=12, n_p=8, m=2, p_desired=np.zeros(7))
+
+
+class _RefusingPlant(LinearPlant):
+    """Coupled plant that holds (applies nothing) on cycles 12-30, like a robot in PAUSED."""
+
+    def apply(self, u):
+        self.n = getattr(self, "n", 0) + 1
+        return super().apply(np.zeros(2) if 12 <= self.n <= 30 else u)
+
+
+@pytest.mark.parametrize("attribution,expect_blocked", [("applied", False), ("commanded", True)])
+def test_refused_commands_do_not_read_as_blocked(attribution, expect_blocked):
+    spec = TrialSpec(
+        mode="coupled",
+        seed=10004,
+        max_cycles=32,
+        early_stop=False,
+        config=CFG.replace(response_action=attribution),
+    )
+    _, rec = run_trial(spec, plant=_RefusingPlant("coupled", 10004))
+    went_blocked = bool((rec.columns()["belief"][12:, 2] > 0.5).any())
+    assert went_blocked == expect_blocked
