@@ -75,16 +75,22 @@ class ModeBelief:
         ValueError: unknown backend, ε outside [0, 0.5), bad prior or floor.
     """
 
-    def __init__(self, likelihood: CompiledLikelihood | None = None, *,
-                 backend: str = "compiled", transition_epsilon: float = 0.0,
-                 prior: Sequence[float] | Array = (1 / 3, 1 / 3, 1 / 3),
-                 prob_floor: float = DEFAULT_PROB_FLOOR) -> None:
+    def __init__(
+        self,
+        likelihood: CompiledLikelihood | None = None,
+        *,
+        backend: str = "compiled",
+        transition_epsilon: float = 0.0,
+        prior: Sequence[float] | Array = (1 / 3, 1 / 3, 1 / 3),
+        prob_floor: float = DEFAULT_PROB_FLOOR,
+    ) -> None:
         if backend not in BACKENDS:
             raise ValueError(f"backend={backend!r}: expected one of {', '.join(BACKENDS)}")
         eps = float(transition_epsilon)
         if not (0.0 <= eps < 0.5):
-            raise ValueError(f"transition_epsilon={transition_epsilon!r}: expected a number "
-                             "in [0, 0.5)")
+            raise ValueError(
+                f"transition_epsilon={transition_epsilon!r}: expected a number in [0, 0.5)"
+            )
         p = np.asarray(prior, dtype=np.float64)
         if p.shape != (N_MODES,) or not np.all(np.isfinite(p)) or np.any(p < 0) or p.sum() <= 0:
             raise ValueError(f"prior: expected 3 non-negative finite numbers, got {prior!r}")
@@ -127,8 +133,7 @@ class ModeBelief:
         """Back to the prior b_0 (or a new one); forgets the update count."""
         if prior is not None:
             p = np.asarray(prior, dtype=np.float64)
-            if p.shape != (N_MODES,) or not np.all(np.isfinite(p)) or np.any(p < 0) \
-                    or p.sum() <= 0:
+            if p.shape != (N_MODES,) or not np.all(np.isfinite(p)) or np.any(p < 0) or p.sum() <= 0:
                 raise ValueError(f"prior: expected 3 non-negative finite numbers, got {prior!r}")
             with np.errstate(divide="ignore"):
                 self._log_prior = np.log(p / p.sum())
@@ -138,8 +143,9 @@ class ModeBelief:
     def set_likelihood(self, likelihood: CompiledLikelihood) -> None:
         """Install the likelihood once P_n is known (after the N_0 probes, Algorithm 1)."""
         if not isinstance(likelihood, CompiledLikelihood):
-            raise ValueError(f"likelihood: expected a CompiledLikelihood, got "
-                             f"{type(likelihood).__name__}")
+            raise ValueError(
+                f"likelihood: expected a CompiledLikelihood, got {type(likelihood).__name__}"
+            )
         self.likelihood = likelihood
         self._dims = (likelihood.proxy.m, likelihood.proxy.n_g, likelihood.n_p)
         if self.backend == "pyro":
@@ -161,9 +167,11 @@ class ModeBelief:
             return
         stay, move = math.log1p(-e), math.log(e / 2)
         a, b, c = self._log_b
-        self._log_b = [_logsumexp3(a + stay, b + move, c + move),
-                       _logsumexp3(a + move, b + stay, c + move),
-                       _logsumexp3(a + move, b + move, c + stay)]
+        self._log_b = [
+            _logsumexp3(a + stay, b + move, c + move),
+            _logsumexp3(a + move, b + stay, c + move),
+            _logsumexp3(a + move, b + move, c + stay),
+        ]
 
     def update_log_likelihoods(self, log_lik: ArrayLike) -> Array:
         """Eq. (bayes) from given per-mode log-likelihoods (3,), after the predict step.
@@ -192,8 +200,9 @@ class ModeBelief:
         self.n_updates += 1
         return np.array([l0, l1, l2])
 
-    def update(self, u: ArrayLike, dg: ArrayLike, dp: ArrayLike, mu_J: ArrayLike,
-               var_J: ArrayLike) -> Array:
+    def update(
+        self, u: ArrayLike, dg: ArrayLike, dp: ArrayLike, mu_J: ArrayLike, var_J: ArrayLike
+    ) -> Array:
         """One cycle of eq. (bayes) for the observation Y_t = [Δg_t; Δp_t] after u_t.
 
         Args:
@@ -219,8 +228,16 @@ class ModeBelief:
             ll = log_likelihoods(self._scm_params, u, dg, dp, mu_J, var_J)  # type: ignore[arg-type]
         return self.update_log_likelihoods(ll)
 
-    def replay(self, us: ArrayLike, dgs: ArrayLike, dps: ArrayLike, mu_J: ArrayLike,
-               var_J: ArrayLike, *, reset: bool = True) -> Array:
+    def replay(
+        self,
+        us: ArrayLike,
+        dgs: ArrayLike,
+        dps: ArrayLike,
+        mu_J: ArrayLike,
+        var_J: ArrayLike,
+        *,
+        reset: bool = True,
+    ) -> Array:
         """Initialise the belief from the N_0 buffered observations (Algorithm 1, line 17).
 
         Evaluates eqs. (L=0)–(L=2) for the buffer (batched: one vectorised call,
@@ -241,19 +258,36 @@ class ModeBelief:
         else:
             from cadet_ppl.scm import log_likelihoods
 
-            lls = log_likelihoods(self._scm_params, us, dgs, dps, mu_J,  # type: ignore[arg-type]
-                                  var_J)
+            assert self._scm_params is not None
+            lls = log_likelihoods(
+                self._scm_params,
+                us,
+                dgs,
+                dps,
+                mu_J,  # type: ignore[arg-type]
+                var_J,
+            )
         if reset:
             self.reset()
         return np.array([self.update_log_likelihoods(ll) for ll in lls]).reshape(-1, N_MODES)
 
     # ------------------------------------------------------------------ validation
 
-    def _check(self, u: ArrayLike, dg: ArrayLike, dp: ArrayLike, mu_J: ArrayLike,
-               var_J: ArrayLike, *, batched: bool) -> tuple[Array, ...]:
+    def _check(
+        self,
+        u: ArrayLike,
+        dg: ArrayLike,
+        dp: ArrayLike,
+        mu_J: ArrayLike,
+        var_J: ArrayLike,
+        *,
+        batched: bool,
+    ) -> tuple[Array, ...]:
         if self.likelihood is None:
-            raise RuntimeError("ModeBelief: no likelihood yet; call set_likelihood() once P_n "
-                               "is fitted from the N_0 initial probes")
+            raise RuntimeError(
+                "ModeBelief: no likelihood yet; call set_likelihood() once P_n "
+                "is fitted from the N_0 initial probes"
+            )
         m, n_g, n_p = self._dims
         arrs = [np.asarray(x, dtype=np.float64) for x in (u, dg, dp, mu_J, var_J)]
         lead: tuple[int, ...] = ()
@@ -265,8 +299,9 @@ class ModeBelief:
         for name, a, n in zip(names, arrs[:3], (m, n_g, n_p)):
             if a.shape != lead + (n,):
                 form = f"(N, {n})" if batched else f"({n},)"
-                raise ValueError(f"{name}{'s' if batched else ''}: expected shape {form}, got "
-                                 f"{a.shape}")
+                raise ValueError(
+                    f"{name}{'s' if batched else ''}: expected shape {form}, got {a.shape}"
+                )
         for name, a in (("mu_J", arrs[3]), ("var_J", arrs[4])):
             if a.shape != (n_p, n_g) and not (batched and a.shape == lead + (n_p, n_g)):
                 form = f"({n_p}, {n_g})" + (f" or (N, {n_p}, {n_g})" if batched else "")

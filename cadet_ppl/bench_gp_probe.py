@@ -43,15 +43,25 @@ def rows_eig(n_g: int, n_p: int, m: int, *, samples: int = 500, seed: int = 0) -
     """``eig/eig`` and ``eig/mi`` rows: one probe selection over 12 candidates."""
     rng = np.random.default_rng(seed)
     lik = _likelihood(n_g, n_p, m, rng)
-    pool = [(rng.dirichlet(np.ones(3)),
-             rng.normal(scale=0.2, size=(n_p, n_g)),
-             np.full((n_p, n_g), rng.uniform(0.01, 0.25)),
-             rng.normal(size=m)) for _ in range(POOL)]
+    pool = [
+        (
+            rng.dirichlet(np.ones(3)),
+            rng.normal(scale=0.2, size=(n_p, n_g)),
+            np.full((n_p, n_g), rng.uniform(0.01, 0.25)),
+            rng.normal(size=m),
+        )
+        for _ in range(POOL)
+    ]
     params = {"n_g": n_g, "n_p": n_p, "m": m}
     rows = []
     for policy in ("eig", "mi"):
-        prober = Prober(lik, n_candidates=N_CANDIDATES, magnitude=5.0, policy=policy,
-                        rng=np.random.default_rng(seed + 1))
+        prober = Prober(
+            lik,
+            n_candidates=N_CANDIDATES,
+            magnitude=5.0,
+            policy=policy,
+            rng=np.random.default_rng(seed + 1),
+        )
 
         def call(i: int, prober: Prober = prober) -> object:
             return prober.select(*pool[i % POOL])
@@ -60,8 +70,9 @@ def rows_eig(n_g: int, n_p: int, m: int, *, samples: int = 500, seed: int = 0) -
     return rows
 
 
-def trained_gp(n_g: int, n_p: int, rng: np.random.Generator, backend: str = "numpy"
-               ) -> tuple[AdhesionJacobianGP, np.ndarray]:
+def trained_gp(
+    n_g: int, n_p: int, rng: np.random.Generator, backend: str = "numpy"
+) -> tuple[AdhesionJacobianGP, np.ndarray]:
     """A GP fed a coupled trajectory until it holds 50 training points; returns (gp, last g)."""
     gp = AdhesionJacobianGP(n_g, n_p, max_train=N_TRAIN, backend=backend)
     J0 = rng.normal(scale=0.3, size=(n_p, n_g))
@@ -75,8 +86,9 @@ def trained_gp(n_g: int, n_p: int, rng: np.random.Generator, backend: str = "num
     return gp, g
 
 
-def rows_gp(n_g: int, n_p: int, m: int, *, samples: int = 500, samples_gpytorch: int = 100,
-            seed: int = 0) -> list[dict]:
+def rows_gp(
+    n_g: int, n_p: int, m: int, *, samples: int = 500, samples_gpytorch: int = 100, seed: int = 0
+) -> list[dict]:
     """``gp_predict/gpytorch`` and ``gp_predict/numpy`` rows (50 training points)."""
     rng = np.random.default_rng(seed)
     gp, g = trained_gp(n_g, n_p, rng)
@@ -84,11 +96,17 @@ def rows_gp(n_g: int, n_p: int, m: int, *, samples: int = 500, samples_gpytorch:
     params = {"n_g": n_g, "n_p": n_p, "m": m}
     rows = []
     for backend, n in (("gpytorch", samples_gpytorch), ("numpy", samples)):
+
         def call(i: int, backend: str = backend) -> object:
             return gp.predict(queries[i % POOL], backend=backend)
 
-        rows.append(result(f"gp_predict/{backend}", params,
-                           time_calls(call, samples=n, warmup=5 if backend == "gpytorch" else 20)))
+        rows.append(
+            result(
+                f"gp_predict/{backend}",
+                params,
+                time_calls(call, samples=n, warmup=5 if backend == "gpytorch" else 20),
+            )
+        )
     return rows
 
 

@@ -47,13 +47,15 @@ def _pool(n_g: int, n_p: int, m: int, seed: int) -> tuple[CompiledLikelihood, li
     var_J = np.full((POOL, n_p, n_g), 0.05)
     d = rng.normal(size=(POOL, m))
     u = 5.0 * d / np.linalg.norm(d, axis=1, keepdims=True)
-    obs = scm.sample_observations(params, u, mu_J, var_J, seed=seed,
-                                  mode=rng.integers(0, 3, size=POOL))
+    obs = scm.sample_observations(
+        params, u, mu_J, var_J, seed=seed, mode=rng.integers(0, 3, size=POOL)
+    )
     return lik, [(u[i], obs.dg[i], obs.dp[i], mu_J[i], var_J[i]) for i in range(POOL)]
 
 
-def rows_belief(n_g: int, n_p: int, m: int, *, samples: int = 2000,
-                samples_pyro: int = 200, seed: int = 0) -> list[dict]:
+def rows_belief(
+    n_g: int, n_p: int, m: int, *, samples: int = 2000, samples_pyro: int = 200, seed: int = 0
+) -> list[dict]:
     """``belief_update/pyro`` and ``belief_update/compiled`` rows."""
     lik, pool = _pool(n_g, n_p, m, seed)
     params = {"n_g": n_g, "n_p": n_p, "m": m}
@@ -64,18 +66,21 @@ def rows_belief(n_g: int, n_p: int, m: int, *, samples: int = 2000,
         def call(i: int, belief: ModeBelief = belief) -> object:
             return belief.update(*pool[i % POOL])
 
-        rows.append(result(f"belief_update/{backend}", params,
-                           time_calls(call, samples=n, warmup=20)))
+        rows.append(
+            result(f"belief_update/{backend}", params, time_calls(call, samples=n, warmup=20))
+        )
     return rows
 
 
 def main(argv: list[str]) -> int:
     """Entry point of ``cadet bench inference``."""
-    parser = argparse.ArgumentParser(prog="cadet bench inference", description=__doc__.split(
-        "\n")[0])
+    parser = argparse.ArgumentParser(
+        prog="cadet bench inference", description=__doc__.split("\n")[0]
+    )
     parser.add_argument("--json", metavar="PATH", default=None, help="write the results here")
-    parser.add_argument("--samples", type=int, default=2000,
-                        help="timed calls per compiled row (default 2000)")
+    parser.add_argument(
+        "--samples", type=int, default=2000, help="timed calls per compiled row (default 2000)"
+    )
     args = parser.parse_args(argv)
     if args.samples < 10:
         raise ValueError(f"--samples={args.samples}: expected an integer >= 10")
@@ -87,12 +92,15 @@ def main(argv: list[str]) -> int:
         other = importlib.import_module("cadet_ppl.bench_gp_probe")
     except ImportError as exc:
         other = None
-        print(f"note: cadet_ppl.bench_gp_probe unavailable ({exc}); skipping eig/* and "
-              "gp_predict/* rows")
+        print(
+            f"note: cadet_ppl.bench_gp_probe unavailable ({exc}); skipping eig/* and "
+            "gp_predict/* rows"
+        )
     rows: list[dict] = []
     for n_g, n_p, m in PARAMS:
-        rows += rows_belief(n_g, n_p, m, samples=args.samples,
-                            samples_pyro=max(10, args.samples // 10))
+        rows += rows_belief(
+            n_g, n_p, m, samples=args.samples, samples_pyro=max(10, args.samples // 10)
+        )
         if other is not None:
             rows += other.rows_eig(n_g, n_p, m)
             rows += other.rows_gp(n_g, n_p, m)

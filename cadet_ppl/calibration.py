@@ -94,20 +94,36 @@ class CalibrationPriors:
     switch: tuple[float, float] = (1.0, 20.0)
 
 
-def calibration_model(trials: Sequence[TrialResponses],
-                      priors: CalibrationPriors = CalibrationPriors(), *,
-                      enumeration: str = "forward",
-                      emissions: Sequence[EmissionModel] | None = None) -> None:
+def calibration_model(
+    trials: Sequence[TrialResponses],
+    priors: CalibrationPriors = CalibrationPriors(),
+    *,
+    enumeration: str = "forward",
+    emissions: Sequence[EmissionModel] | None = None,
+) -> None:
     """The calibration model (module docstring). Global sites: ``lambda_b``,
     ``target_noise_mm`` (σ_R), ``switch_prob`` (ε). ``emissions``: precomputed
     :class:`~cadet_ppl.hmm.EmissionModel` per trial (built here if None)."""
-    lam = pyro.sample("lambda_b", dist.Beta(torch.tensor(priors.lambda_b[0], dtype=DTYPE),
-                                            torch.tensor(priors.lambda_b[1], dtype=DTYPE)))
-    noise = pyro.sample("target_noise_mm", dist.LogNormal(
-        torch.tensor(math.log(priors.noise_median_mm), dtype=DTYPE),
-        torch.tensor(priors.noise_log_sd, dtype=DTYPE)))
-    eps = pyro.sample("switch_prob", dist.Beta(torch.tensor(priors.switch[0], dtype=DTYPE),
-                                               torch.tensor(priors.switch[1], dtype=DTYPE)))
+    lam = pyro.sample(
+        "lambda_b",
+        dist.Beta(
+            torch.tensor(priors.lambda_b[0], dtype=DTYPE),
+            torch.tensor(priors.lambda_b[1], dtype=DTYPE),
+        ),
+    )
+    noise = pyro.sample(
+        "target_noise_mm",
+        dist.LogNormal(
+            torch.tensor(math.log(priors.noise_median_mm), dtype=DTYPE),
+            torch.tensor(priors.noise_log_sd, dtype=DTYPE),
+        ),
+    )
+    eps = pyro.sample(
+        "switch_prob",
+        dist.Beta(
+            torch.tensor(priors.switch[0], dtype=DTYPE), torch.tensor(priors.switch[1], dtype=DTYPE)
+        ),
+    )
     for i, resp in enumerate(trials):
         if enumeration == "pyro":
             hmm_model(resp, lam, noise, eps, prefix=f"trial{i}_")
@@ -148,23 +164,34 @@ class CalibrationResult:
 
     def config_fragment(self) -> dict[str, float]:
         """The ``[controller]`` values: posterior means (ε clipped below 0.5)."""
-        return {"lambda_b": float(self["lambda_b"].mean),
-                "target_noise_mm": float(self["target_noise_mm"].mean),
-                "transition_epsilon": float(min(self["switch_prob"].mean, MAX_EPSILON))}
+        return {
+            "lambda_b": float(self["lambda_b"].mean),
+            "target_noise_mm": float(self["target_noise_mm"].mean),
+            "transition_epsilon": float(min(self["switch_prob"].mean, MAX_EPSILON)),
+        }
 
     def to_dict(self) -> dict[str, Any]:
-        return {"method": self.method, "n_trials": self.n_trials, "n_cycles": self.n_cycles,
-                "expected_blocked_cycles": self.expected_blocked_cycles,
-                **{k: v.to_dict() for k, v in self.params.items()}}
+        return {
+            "method": self.method,
+            "n_trials": self.n_trials,
+            "n_cycles": self.n_cycles,
+            "expected_blocked_cycles": self.expected_blocked_cycles,
+            **{k: v.to_dict() for k, v in self.params.items()},
+        }
 
 
 def _summaries(samples: dict[str, np.ndarray]) -> dict[str, ParameterSummary]:
-    return {k: ParameterSummary(float(np.mean(v)), float(np.quantile(v, 0.05)),
-                                float(np.quantile(v, 0.95))) for k, v in samples.items()}
+    return {
+        k: ParameterSummary(
+            float(np.mean(v)), float(np.quantile(v, 0.05)), float(np.quantile(v, 0.95))
+        )
+        for k, v in samples.items()
+    }
 
 
-def _expected_blocked(trials: Sequence[TrialResponses], lam: float, noise: float,
-                      eps: float) -> float:
+def _expected_blocked(
+    trials: Sequence[TrialResponses], lam: float, noise: float, eps: float
+) -> float:
     """Σ_t P(τ_t = Blocked | 𝒴) over all trials at the given parameters (smoothed)."""
     total = 0.0
     for r in trials:
@@ -173,14 +200,25 @@ def _expected_blocked(trials: Sequence[TrialResponses], lam: float, noise: float
     return total
 
 
-def _result(method: str, trials: Sequence[TrialResponses], samples: dict[str, np.ndarray],
-            losses: list[float] | None = None) -> CalibrationResult:
+def _result(
+    method: str,
+    trials: Sequence[TrialResponses],
+    samples: dict[str, np.ndarray],
+    losses: list[float] | None = None,
+) -> CalibrationResult:
     summ = _summaries(samples)
-    blocked = _expected_blocked(trials, summ["lambda_b"].mean, summ["target_noise_mm"].mean,
-                                summ["switch_prob"].mean)
-    return CalibrationResult(method=method, params=summ, samples=samples,
-                             n_trials=len(trials), n_cycles=sum(len(r) for r in trials),
-                             expected_blocked_cycles=blocked, losses=losses)
+    blocked = _expected_blocked(
+        trials, summ["lambda_b"].mean, summ["target_noise_mm"].mean, summ["switch_prob"].mean
+    )
+    return CalibrationResult(
+        method=method,
+        params=summ,
+        samples=samples,
+        n_trials=len(trials),
+        n_cycles=sum(len(r) for r in trials),
+        expected_blocked_cycles=blocked,
+        losses=losses,
+    )
 
 
 def _check_trials(trials: Sequence[TrialResponses]) -> None:
@@ -188,10 +226,17 @@ def _check_trials(trials: Sequence[TrialResponses]) -> None:
         raise ValueError("calibration: expected at least one trial log")
 
 
-def calibrate_svi(trials: Sequence[TrialResponses], *,
-                  priors: CalibrationPriors = CalibrationPriors(), steps: int = 300,
-                  lr: float = 0.1, guide: str = "normal", enumeration: str = "forward",
-                  num_draws: int = 2000, seed: int = 0) -> CalibrationResult:
+def calibrate_svi(
+    trials: Sequence[TrialResponses],
+    *,
+    priors: CalibrationPriors = CalibrationPriors(),
+    steps: int = 300,
+    lr: float = 0.1,
+    guide: str = "normal",
+    enumeration: str = "forward",
+    num_draws: int = 2000,
+    seed: int = 0,
+) -> CalibrationResult:
     """SVI with an autoguide over (λ_b, σ_R, ε), τ summed out exactly.
 
     ``enumeration="pyro"``: ``TraceEnum_ELBO`` enumerates every τ_t of the
@@ -206,8 +251,9 @@ def calibrate_svi(trials: Sequence[TrialResponses], *,
     """
     _check_trials(trials)
     if guide not in GUIDES or enumeration not in ENUMERATE:
-        raise ValueError(f"guide={guide!r}/enumeration={enumeration!r}: expected one of {GUIDES} / "
-                         f"{ENUMERATE}")
+        raise ValueError(
+            f"guide={guide!r}/enumeration={enumeration!r}: expected one of {GUIDES} / {ENUMERATE}"
+        )
     if not (isinstance(steps, int) and steps >= 1):
         raise ValueError(f"steps={steps!r}: expected an integer >= 1")
 
@@ -233,8 +279,7 @@ def calibrate_svi(trials: Sequence[TrialResponses], *,
             # AutoNormal started at the MAP: the mean-field posterior in unconstrained space
             auto = AutoNormal(exposed, init_loc_fn=init, init_scale=0.05)
             losses += _run_svi(model, auto, loss, lr, steps - n_map)
-        with torch.no_grad(), pyro.plate("_draws", num_draws if guide == "normal" else 1,
-                                         dim=-1):
+        with torch.no_grad(), pyro.plate("_draws", num_draws if guide == "normal" else 1, dim=-1):
             draws = auto()
     samples = {k: draws[k].detach().numpy().astype(np.float64).reshape(-1) for k in PARAMS}
     return _result(f"svi-{guide}", trials, samples, losses)
@@ -247,11 +292,16 @@ def _run_svi(model: Any, guide: Any, loss: Any, lr: float, steps: int) -> list[f
     return [float(svi.step()) for _ in range(steps)]
 
 
-def calibrate_nuts(trials: Sequence[TrialResponses], *,
-                   priors: CalibrationPriors = CalibrationPriors(), num_samples: int = 100,
-                   warmup_steps: int = 100, seed: int = 0,
-                   init: dict[str, float] | None = None,
-                   max_tree_depth: int = 6) -> CalibrationResult:
+def calibrate_nuts(
+    trials: Sequence[TrialResponses],
+    *,
+    priors: CalibrationPriors = CalibrationPriors(),
+    num_samples: int = 100,
+    warmup_steps: int = 100,
+    seed: int = 0,
+    init: dict[str, float] | None = None,
+    max_tree_depth: int = 6,
+) -> CalibrationResult:
     """NUTS over (λ_b, σ_R, ε) on the forward-marginalised model (the check on SVI).
 
     ``init``: starting values (e.g. the SVI means, as ``cadet calibrate`` does),
@@ -265,32 +315,41 @@ def calibrate_nuts(trials: Sequence[TrialResponses], *,
 
     strategy = init_to_median
     if init is not None:
-        strategy = init_to_value(values={k: torch.tensor(float(v), dtype=DTYPE)
-                                         for k, v in init.items()})
+        strategy = init_to_value(
+            values={k: torch.tensor(float(v), dtype=DTYPE) for k, v in init.items()}
+        )
     with torch.random.fork_rng(devices=[]):
         pyro.set_rng_seed(int(seed))
         kernel = NUTS(model, max_tree_depth=max_tree_depth, init_strategy=strategy)
-        mcmc = MCMC(kernel, num_samples=int(num_samples),
-                    warmup_steps=int(warmup_steps), disable_progbar=True)
+        mcmc = MCMC(
+            kernel,
+            num_samples=int(num_samples),
+            warmup_steps=int(warmup_steps),
+            disable_progbar=True,
+        )
         mcmc.run()
     samples = {k: v.detach().numpy().astype(np.float64) for k, v in mcmc.get_samples().items()}
     return _result("nuts", trials, samples)
 
 
-def load_trials(dirs: Sequence[str | Path], *, n_initial: int | None = None
-                ) -> list[TrialResponses]:
+def load_trials(
+    dirs: Sequence[str | Path], *, n_initial: int | None = None
+) -> list[TrialResponses]:
     """Responses of every trial directory (ValueError naming the first bad one)."""
     if not dirs:
         raise ValueError("calibration: expected at least one trial directory")
     return [responses_from_log(d, n_initial=n_initial) for d in dirs]
 
 
-def format_report(results: Sequence[CalibrationResult],
-                  truth: dict[str, float] | None = None) -> str:
+def format_report(
+    results: Sequence[CalibrationResult], truth: dict[str, float] | None = None
+) -> str:
     """Table of posterior means and 90 % intervals (and the paper's λ_b, the truth if known)."""
     r0 = results[0]
-    lines = [f"{r0.n_trials} trial(s), {r0.n_cycles} responses; expected Blocked cycles "
-             f"{r0.expected_blocked_cycles:.1f}"]
+    lines = [
+        f"{r0.n_trials} trial(s), {r0.n_cycles} responses; expected Blocked cycles "
+        f"{r0.expected_blocked_cycles:.1f}"
+    ]
     if r0.expected_blocked_cycles < 3:
         lines.append("note: almost no Blocked evidence: λ_b is prior-dominated (Beta prior)")
     head = f"{'parameter':<17}" + "".join(f"{r.method:>26}" for r in results)
@@ -299,14 +358,17 @@ def format_report(results: Sequence[CalibrationResult],
     lines.append(head)
     for k in PARAMS:
         row = f"{k:<17}" + "".join(
-            f"{r[k].mean:9.4f} [{r[k].lo:6.4f}, {r[k].hi:6.4f}]" for r in results)
+            f"{r[k].mean:9.4f} [{r[k].lo:6.4f}, {r[k].hi:6.4f}]" for r in results
+        )
         if truth and k in truth:
             row += f"{truth[k]:9.4f}"
         lines.append(row)
     lam = r0["lambda_b"]
     inside = "inside" if lam.contains(PAPER_LAMBDA_B) else "outside"
-    lines.append(f"paper's fixed λ_b = {PAPER_LAMBDA_B} is {inside} the 90 % interval "
-                 f"[{lam.lo:.3f}, {lam.hi:.3f}] ({r0.method})")
+    lines.append(
+        f"paper's fixed λ_b = {PAPER_LAMBDA_B} is {inside} the 90 % interval "
+        f"[{lam.lo:.3f}, {lam.hi:.3f}] ({r0.method})"
+    )
     return "\n".join(lines)
 
 
@@ -327,23 +389,45 @@ def write_fragment(path: Path, result: CalibrationResult, sources: Sequence[str]
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="cadet calibrate",
-                                 description="Infer λ_b, R_noise and the mode-switch "
-                                 "probability from trial logs (SVI, NUTS check).")
+    ap = argparse.ArgumentParser(
+        prog="cadet calibrate",
+        description="Infer λ_b, R_noise and the mode-switch "
+        "probability from trial logs (SVI, NUTS check).",
+    )
     ap.add_argument("trials", nargs="+", help="trial directories (cadet run --out)")
     ap.add_argument("--out", default=None, help="write a [controller] TOML fragment here")
     ap.add_argument("--steps", type=int, default=300, help="SVI steps (default 300)")
-    ap.add_argument("--lr", type=float, default=0.1,
-                    help="initial Adam learning rate (decays to a tenth; default 0.1)")
-    ap.add_argument("--guide", choices=GUIDES, default="normal",
-                    help="normal (AutoNormal, default) or delta (AutoDelta, MAP)")
-    ap.add_argument("--enumerate", choices=ENUMERATE, default="forward",
-                    help="forward (torch forward recursion, default) or pyro (pyro.markov "
-                    "enumeration, slow)")
-    ap.add_argument("--nuts", type=int, default=0, metavar="N",
-                    help="also run NUTS with N samples (and N warm-up) as a check")
-    ap.add_argument("--use", choices=("svi", "nuts"), default="svi",
-                    help="which posterior the fragment takes its means from (default svi)")
+    ap.add_argument(
+        "--lr",
+        type=float,
+        default=0.1,
+        help="initial Adam learning rate (decays to a tenth; default 0.1)",
+    )
+    ap.add_argument(
+        "--guide",
+        choices=GUIDES,
+        default="normal",
+        help="normal (AutoNormal, default) or delta (AutoDelta, MAP)",
+    )
+    ap.add_argument(
+        "--enumerate",
+        choices=ENUMERATE,
+        default="forward",
+        help="forward (torch forward recursion, default) or pyro (pyro.markov enumeration, slow)",
+    )
+    ap.add_argument(
+        "--nuts",
+        type=int,
+        default=0,
+        metavar="N",
+        help="also run NUTS with N samples (and N warm-up) as a check",
+    )
+    ap.add_argument(
+        "--use",
+        choices=("svi", "nuts"),
+        default="svi",
+        help="which posterior the fragment takes its means from (default svi)",
+    )
     ap.add_argument("--n-initial", type=int, default=None, help="N_0 (default: each log's)")
     ap.add_argument("--seed", type=int, default=0)
     return ap
@@ -359,12 +443,23 @@ def main(argv: list[str] | None = None) -> int:
     if args.steps < 1:
         raise ValueError(f"--steps={args.steps}: expected an integer >= 1")
     trials = load_trials(args.trials, n_initial=args.n_initial)
-    results = [calibrate_svi(trials, steps=args.steps, lr=args.lr, guide=args.guide,
-                             enumeration=args.enumerate, seed=args.seed)]
+    results = [
+        calibrate_svi(
+            trials,
+            steps=args.steps,
+            lr=args.lr,
+            guide=args.guide,
+            enumeration=args.enumerate,
+            seed=args.seed,
+        )
+    ]
     if args.nuts:
         init = {k: results[0][k].mean for k in PARAMS}
-        results.append(calibrate_nuts(trials, num_samples=args.nuts, warmup_steps=args.nuts,
-                                      seed=args.seed, init=init))
+        results.append(
+            calibrate_nuts(
+                trials, num_samples=args.nuts, warmup_steps=args.nuts, seed=args.seed, init=init
+            )
+        )
     print(format_report(results))
     if args.out:
         chosen = results[-1] if args.use == "nuts" else results[0]

@@ -53,12 +53,14 @@ def _truth(rng: np.random.Generator) -> tuple[Any, Array, Array]:
     return scm.ScmParameters.from_proxy(ProxyResponse(A, S, LAMBDA_B), R), R, J
 
 
-def _probe_chooser(lik: CompiledLikelihood, rng: np.random.Generator,
-                   policy: str) -> tuple[Callable[..., Array], str]:
+def _probe_chooser(
+    lik: CompiledLikelihood, rng: np.random.Generator, policy: str
+) -> tuple[Callable[..., Array], str]:
     """The probe policy: the other engineer's Prober if present, else random 5 mm."""
     try:
         from cadet_ppl.probing import Prober
     except ImportError:
+
         def random_probe(*_: object) -> Array:
             d = rng.normal(size=M)
             return PROBE_MM * d / np.linalg.norm(d)
@@ -72,8 +74,15 @@ def _probe_chooser(lik: CompiledLikelihood, rng: np.random.Generator,
     return select, f"Prober({policy})"
 
 
-def run_mode(true_mode: int, rng: np.random.Generator, *, n_passive: int, max_probes: int,
-             policy: str, verbose: bool = True) -> tuple[int, float, int]:
+def run_mode(
+    true_mode: int,
+    rng: np.random.Generator,
+    *,
+    n_passive: int,
+    max_probes: int,
+    policy: str,
+    verbose: bool = True,
+) -> tuple[int, float, int]:
     """One identification episode; returns (identified MAP mode, final entropy, probes)."""
     from cadet_ppl import scm
 
@@ -82,8 +91,7 @@ def run_mode(true_mode: int, rng: np.random.Generator, *, n_passive: int, max_pr
     var_J = np.full(J.shape, 0.05**2)
 
     def observe(u: Array, mode: int) -> tuple[Array, Array]:
-        o = scm.sample_observations(params, u, mu_J=J, var_J=np.zeros_like(J), seed=rng,
-                                    mode=mode)
+        o = scm.sample_observations(params, u, mu_J=J, var_J=np.zeros_like(J), seed=rng, mode=mode)
         return o.dg, o.dp
 
     d = rng.normal(size=(N_0, M))
@@ -94,10 +102,14 @@ def run_mode(true_mode: int, rng: np.random.Generator, *, n_passive: int, max_pr
     choose, how = _probe_chooser(lik, rng, policy)
     task = np.array([1.0, 0.0])
     if verbose:
-        print(f"\n== true mode: {MODE_NAMES[true_mode]} ==  (P_n from {N_0} initial probes; "
-              f"probes: {how})")
-        print(f"{'step':>4} {'kind':<8} {'|u| mm':>7} {'b(D)':>7} {'b(C)':>7} {'b(B)':>7} "
-              f"{'H nat':>7}")
+        print(
+            f"\n== true mode: {MODE_NAMES[true_mode]} ==  (P_n from {N_0} initial probes; "
+            f"probes: {how})"
+        )
+        print(
+            f"{'step':>4} {'kind':<8} {'|u| mm':>7} {'b(D)':>7} {'b(C)':>7} {'b(B)':>7} "
+            f"{'H nat':>7}"
+        )
         print(f"{0:>4} {'prior':<8} {'':>7} " + _row(belief))
     step, n_probes = 0, 0
     for _ in range(n_passive):
@@ -114,8 +126,10 @@ def run_mode(true_mode: int, rng: np.random.Generator, *, n_passive: int, max_pr
             print(f"{step:>4} {'probe':<8} {np.linalg.norm(u):>7.2f} " + _row(belief))
     k = belief.map_mode()
     if verbose:
-        print(f"identified: {MODE_NAMES[k]} (H = {belief.entropy():.3f} nat after {n_probes} "
-              f"probe(s)) — {'correct' if k == true_mode else 'WRONG'}")
+        print(
+            f"identified: {MODE_NAMES[k]} (H = {belief.entropy():.3f} nat after {n_probes} "
+            f"probe(s)) — {'correct' if k == true_mode else 'WRONG'}"
+        )
     return k, belief.entropy(), n_probes
 
 
@@ -126,8 +140,9 @@ def _row(b: ModeBelief) -> str:
 
 def main(argv: list[str]) -> int:
     """Entry point of the interim ``make demo``: prints belief and entropy per step."""
-    parser = argparse.ArgumentParser(prog="cadet demo-inference",
-                                     description=__doc__.split("\n")[0])
+    parser = argparse.ArgumentParser(
+        prog="cadet demo-inference", description=__doc__.split("\n")[0]
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--passive", type=int, default=3, help="passive steps before probing")
     parser.add_argument("--max-probes", type=int, default=10)
@@ -142,8 +157,9 @@ def main(argv: list[str]) -> int:
     rng = np.random.default_rng(np.random.SeedSequence([args.seed, 0xDE30]))
     correct = 0
     for mode in range(3):
-        k, _, _ = run_mode(mode, rng, n_passive=args.passive, max_probes=args.max_probes,
-                           policy=args.policy)
+        k, _, _ = run_mode(
+            mode, rng, n_passive=args.passive, max_probes=args.max_probes, policy=args.policy
+        )
         correct += int(k == mode)
     print(f"\n{correct}/3 modes identified")
     return 0

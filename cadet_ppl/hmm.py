@@ -139,10 +139,14 @@ def _config_value(log: TrialLog, name: str, default: Any) -> Any:
     return default
 
 
-def responses_from_log(log: TrialLog | str | Path, *, n_initial: int | None = None,
-                       lambda_b: float | None = None,
-                       target_noise_mm: float | None = None,
-                       coupling_var_floor: float = COUPLING_VAR_FLOOR) -> TrialResponses:
+def responses_from_log(
+    log: TrialLog | str | Path,
+    *,
+    n_initial: int | None = None,
+    lambda_b: float | None = None,
+    target_noise_mm: float | None = None,
+    coupling_var_floor: float = COUPLING_VAR_FLOOR,
+) -> TrialResponses:
     """Extract the responses of a trial log and fit P_n as the controller does (§IV-C).
 
     Args:
@@ -166,11 +170,17 @@ def responses_from_log(log: TrialLog | str | Path, *, n_initial: int | None = No
             raise ValueError(f"{p}: no such trial directory")
         log = load_trial(p)
     src = str(log.path) if log.path is not None else "trial log"
-    n0 = int(n_initial if n_initial is not None else
-             _config_value(log, "n_initial_probes", DEFAULT_N_INITIAL))
+    n0 = int(
+        n_initial
+        if n_initial is not None
+        else _config_value(log, "n_initial_probes", DEFAULT_N_INITIAL)
+    )
     lam = float(lambda_b if lambda_b is not None else _config_value(log, "lambda_b", 0.4))
-    noise = float(target_noise_mm if target_noise_mm is not None else
-                  _config_value(log, "target_noise_mm", 0.3))
+    noise = float(
+        target_noise_mm
+        if target_noise_mm is not None
+        else _config_value(log, "target_noise_mm", 0.3)
+    )
     if n0 < 1:
         raise ValueError(f"{src}: n_initial={n0}: expected N_0 >= 1")
     g, p_, u = (np.asarray(log[c], dtype=np.float64) for c in ("g", "p", "u"))
@@ -181,16 +191,21 @@ def responses_from_log(log: TrialLog | str | Path, *, n_initial: int | None = No
         if a.ndim != 2 or a.shape[0] != n:
             raise ValueError(f"{src}: column {name!r}: expected shape ({n}, ·), got {a.shape}")
     if belief.shape != (n, N_MODES) or kind.shape != (n,):
-        raise ValueError(f"{src}: columns belief/kind: expected shapes ({n}, 3)/({n},), got "
-                         f"{belief.shape}/{kind.shape}")
+        raise ValueError(
+            f"{src}: columns belief/kind: expected shapes ({n}, 3)/({n},), got "
+            f"{belief.shape}/{kind.shape}"
+        )
     if n < n0 + 2:
         raise ValueError(f"{src}: too few cycles ({n}); need at least N_0 + 2 = {n0 + 2}")
     dg, dp, uu = g[1:] - g[:-1], p_[1:] - p_[:-1], u[:-1]
     valid: NDArray[np.bool_] = np.asarray(
-        np.isfinite(dg).all(1) & np.isfinite(dp).all(1) & np.isfinite(uu).all(1))
+        np.isfinite(dg).all(1) & np.isfinite(dp).all(1) & np.isfinite(uu).all(1)
+    )
     if not (valid[:n0].all() and np.all(kind[:n0] == KINDS.index("probe"))):
-        raise ValueError(f"{src}: the first N_0={n0} cycles are not all finite probe "
-                         "responses (the nominal proxy response P_n is fitted from them)")
+        raise ValueError(
+            f"{src}: the first N_0={n0} cycles are not all finite probe "
+            "responses (the nominal proxy response P_n is fitted from them)"
+        )
     dg, dp = np.where(valid[:, None], dg, 0.0), np.where(valid[:, None], dp, 0.0)
     uu = np.where(valid[:, None], uu, 0.0)
     proxy = fit_proxy_response(uu[:n0], dg[:n0], lam)
@@ -204,16 +219,36 @@ def responses_from_log(log: TrialLog | str | Path, *, n_initial: int | None = No
     # offline coupling from the filter's Coupled probability (module docstring);
     # the N_0 buffered cycles take the belief right after their replay
     w = np.nan_to_num(belief[np.maximum(t_idx + 1, n0), 1], nan=0.0)
-    mu_J, var_J = estimate_coupling(dg[valid], dp[valid], w[valid], noise_var=noise**2,
-                                    var_floor=coupling_var_floor)
-    return TrialResponses(u=uu, dg=dg, dp=dp, valid=valid, kind=kind[:-1], filter_belief=fb,
-                          filter_valid=f_valid, true_mode=true_mode, proxy=proxy, mu_J=mu_J,
-                          var_J=var_J, n_initial=n0, target_noise_mm=noise, source=src)
+    mu_J, var_J = estimate_coupling(
+        dg[valid], dp[valid], w[valid], noise_var=noise**2, var_floor=coupling_var_floor
+    )
+    return TrialResponses(
+        u=uu,
+        dg=dg,
+        dp=dp,
+        valid=valid,
+        kind=kind[:-1],
+        filter_belief=fb,
+        filter_valid=f_valid,
+        true_mode=true_mode,
+        proxy=proxy,
+        mu_J=mu_J,
+        var_J=var_J,
+        n_initial=n0,
+        target_noise_mm=noise,
+        source=src,
+    )
 
 
-def estimate_coupling(dg: Array, dp: Array, weights: Array, *, noise_var: float,
-                      prior_var: float = COUPLING_PRIOR_VAR,
-                      var_floor: float = COUPLING_VAR_FLOOR) -> tuple[Array, Array]:
+def estimate_coupling(
+    dg: Array,
+    dp: Array,
+    weights: Array,
+    *,
+    noise_var: float,
+    prior_var: float = COUPLING_PRIOR_VAR,
+    var_floor: float = COUPLING_VAR_FLOOR,
+) -> tuple[Array, Array]:
     """The offline constant coupling (μ_J, var_J), shapes (n_p, n_g) (module docstring).
 
     Weighted Bayesian linear regression Δp_t = J Δg_t + e_t, e_t ~ N(0, σ² I),
@@ -266,8 +301,9 @@ class _TensorScmParameters:
         return torch.stack([one, one, self.lambda_b.to(DTYPE).reshape(())])
 
 
-def _params(resp: TrialResponses, lambda_b: float | Tensor,
-            noise_scale: float | Tensor) -> scm.ScmParameters:
+def _params(
+    resp: TrialResponses, lambda_b: float | Tensor, noise_scale: float | Tensor
+) -> scm.ScmParameters:
     """Duck-typed SCM parameters for the scm factor functions (typed as ScmParameters)."""
     lam = torch.as_tensor(lambda_b, dtype=DTYPE)
     s = torch.as_tensor(noise_scale, dtype=DTYPE)
@@ -277,8 +313,9 @@ def _params(resp: TrialResponses, lambda_b: float | Tensor,
     return cast(scm.ScmParameters, _TensorScmParameters(A, L, R, lam))
 
 
-def emission_log_likelihoods(resp: TrialResponses, lambda_b: float | Tensor,
-                             noise_scale: float | Tensor) -> Tensor:
+def emission_log_likelihoods(
+    resp: TrialResponses, lambda_b: float | Tensor, noise_scale: float | Tensor
+) -> Tensor:
     """log L(𝒴_t | τ_t = k, u_t) for every cycle, shape (T, 3) (eqs. L=0, L=1, L=2).
 
     Uses the SCM's two factors (:func:`cadet_ppl.scm.proxy_response_dist`,
@@ -294,8 +331,8 @@ def emission_log_likelihoods(resp: TrialResponses, lambda_b: float | Tensor,
     dp = torch.as_tensor(resp.dp, dtype=DTYPE)
     mu_J = torch.as_tensor(resp.mu_J, dtype=DTYPE)
     var_J = torch.as_tensor(resp.var_J, dtype=DTYPE)
-    lg = scm.proxy_response_dist(prm, u, tau).log_prob(dg)                  # (3, T)
-    lp = scm.target_response_dist(prm, dg, tau, mu_J, var_J).log_prob(dp)   # (3, T)
+    lg = scm.proxy_response_dist(prm, u, tau).log_prob(dg)  # (3, T)
+    lp = scm.target_response_dist(prm, dg, tau, mu_J, var_J).log_prob(dp)  # (3, T)
     ll = (lg + lp).T
     return torch.where(torch.as_tensor(resp.valid).unsqueeze(-1), ll, torch.zeros_like(ll))
 
@@ -314,13 +351,12 @@ class EmissionModel:
         L = torch.linalg.cholesky(torch.as_tensor(resp.proxy.Sigma_n, dtype=DTYPE))
         dg = torch.as_tensor(resp.dg, dtype=DTYPE)
         dp = torch.as_tensor(resp.dp, dtype=DTYPE)
-        mean = torch.as_tensor(resp.u, dtype=DTYPE) @ torch.as_tensor(resp.proxy.A_n,
-                                                                      dtype=DTYPE).T
+        mean = torch.as_tensor(resp.u, dtype=DTYPE) @ torch.as_tensor(resp.proxy.A_n, dtype=DTYPE).T
         solve = torch.linalg.solve_triangular
-        self._a = solve(L, dg.T, upper=False).T                  # (T, n_g)
-        self._b = solve(L, mean.T, upper=False).T                # (T, n_g)
+        self._a = solve(L, dg.T, upper=False).T  # (T, n_g)
+        self._b = solve(L, mean.T, upper=False).T  # (T, n_g)
         self._const_g = 2.0 * torch.log(torch.diagonal(L)).sum() + resp.n_g * math.log(2 * math.pi)
-        self._dp2 = (dp * dp).sum(-1)                            # (T,)
+        self._dp2 = (dp * dp).sum(-1)  # (T,)
         self._r1sq = (dp - dg @ torch.as_tensor(resp.mu_J, dtype=DTYPE).T) ** 2
         self._gp = (dg * dg) @ torch.as_tensor(resp.var_J, dtype=DTYPE).T
         self._n_p = resp.n_p
@@ -376,8 +412,9 @@ def _log_matmul_exp(a: Tensor, b: Tensor) -> Tensor:
     return torch.logsumexp(a.unsqueeze(-1) + b.unsqueeze(-3), dim=-2)
 
 
-def log_marginal(log_emission: Tensor, switch_prob: float | Tensor,
-                 log_init: Tensor | None = None) -> Tensor:
+def log_marginal(
+    log_emission: Tensor, switch_prob: float | Tensor, log_init: Tensor | None = None
+) -> Tensor:
     """log p(𝒴_{0:T−1}) by the forward recursion (differentiable; τ summed out).
 
     .. math:: \\alpha_0 = \\pi \\odot L_0,\\quad
@@ -390,18 +427,19 @@ def log_marginal(log_emission: Tensor, switch_prob: float | Tensor,
     """
     log_T = torch.log(transition_matrix(switch_prob))
     a0 = _log_init(log_init) + log_emission[0]
-    mats = log_T + log_emission[1:].unsqueeze(-2)            # (T-1, 3, 3)
+    mats = log_T + log_emission[1:].unsqueeze(-2)  # (T-1, 3, 3)
     while mats.shape[0] > 1:
         n = mats.shape[0]
-        paired = _log_matmul_exp(mats[0:n - n % 2:2], mats[1:n - n % 2:2])
-        mats = torch.cat([paired, mats[n - n % 2:]], dim=0) if n % 2 else paired
+        paired = _log_matmul_exp(mats[0 : n - n % 2 : 2], mats[1 : n - n % 2 : 2])
+        mats = torch.cat([paired, mats[n - n % 2 :]], dim=0) if n % 2 else paired
     if mats.shape[0] == 1:
         a0 = torch.logsumexp(a0.unsqueeze(-1) + mats[0], dim=-2)
     return torch.logsumexp(a0, dim=-1)
 
 
-def forward_backward(log_emission: Tensor | Array, switch_prob: float,
-                     log_init: Tensor | Array | None = None) -> HmmPosterior:
+def forward_backward(
+    log_emission: Tensor | Array, switch_prob: float, log_init: Tensor | Array | None = None
+) -> HmmPosterior:
     """Exact filtered and smoothed marginals of the sticky HMM (log-space forward–backward).
 
     Args:
@@ -424,15 +462,22 @@ def forward_backward(log_emission: Tensor | Array, switch_prob: float,
         filt = alpha - torch.logsumexp(alpha, dim=-1, keepdim=True)
         smooth = alpha + beta - logz
         smooth = smooth - torch.logsumexp(smooth, dim=-1, keepdim=True)
-    return HmmPosterior(filtered=filt.exp().numpy(), smoothed=smooth.exp().numpy(),
-                        log_marginal=float(logz))
+    return HmmPosterior(
+        filtered=filt.exp().numpy(), smoothed=smooth.exp().numpy(), log_marginal=float(logz)
+    )
 
 
 # --------------------------------------------------------------------------- the Pyro model
 
 
-def hmm_model(resp: TrialResponses, lambda_b: float | Tensor, noise_scale: float | Tensor,
-              switch_prob: float | Tensor, *, prefix: str = "") -> None:
+def hmm_model(
+    resp: TrialResponses,
+    lambda_b: float | Tensor,
+    noise_scale: float | Tensor,
+    switch_prob: float | Tensor,
+    *,
+    prefix: str = "",
+) -> None:
     """The trial HMM as a Pyro model (module docstring): ``pyro.markov`` over the cycles.
 
     Sites per cycle t: ``f"{prefix}tau_{t}"`` (enumerated in parallel) and the SCM's
@@ -452,27 +497,29 @@ def hmm_model(resp: TrialResponses, lambda_b: float | Tensor, noise_scale: float
     tau: Tensor | None = None
     for t in pyro.markov(range(len(resp))):
         probs = init if tau is None else Vindex(trans)[tau]
-        tau = pyro.sample(f"{prefix}tau_{t}", dist.Categorical(probs),
-                          infer={"enumerate": "parallel"})
+        tau = pyro.sample(
+            f"{prefix}tau_{t}", dist.Categorical(probs), infer={"enumerate": "parallel"}
+        )
         with poutine.mask(mask=bool(resp.valid[t])):
-            scm.observe_step(prm, u[t], tau, mu_J=mu_J, var_J=var_J, dg=dg[t], dp=dp[t],
-                             suffix=f"{prefix}_{t}")
+            scm.observe_step(
+                prm, u[t], tau, mu_J=mu_J, var_J=var_J, dg=dg[t], dp=dp[t], suffix=f"{prefix}_{t}"
+            )
 
 
 def _empty_guide(*args: Any, **kwargs: Any) -> None:
     pass
 
 
-def pyro_smoothed_marginals(resp: TrialResponses, lambda_b: float, noise_scale: float,
-                            switch_prob: float) -> Array:
+def pyro_smoothed_marginals(
+    resp: TrialResponses, lambda_b: float, noise_scale: float, switch_prob: float
+) -> Array:
     """P(τ_t | all 𝒴) from Pyro: ``TraceEnum_ELBO.compute_marginals`` on :func:`hmm_model`.
 
     Slow (one Pyro site per cycle); the reference for :func:`forward_backward`.
     Returns (T, 3).
     """
     elbo = pyro.infer.TraceEnum_ELBO(max_plate_nesting=0)
-    marg = elbo.compute_marginals(hmm_model, _empty_guide, resp, lambda_b, noise_scale,
-                                  switch_prob)
+    marg = elbo.compute_marginals(hmm_model, _empty_guide, resp, lambda_b, noise_scale, switch_prob)
     out = np.empty((len(resp), N_MODES))
     for t in range(len(resp)):
         d = marg[f"tau_{t}"]
@@ -480,8 +527,15 @@ def pyro_smoothed_marginals(resp: TrialResponses, lambda_b: float, noise_scale: 
     return out
 
 
-def sample_mode_paths(resp: TrialResponses, lambda_b: float, noise_scale: float,
-                      switch_prob: float, *, num_samples: int, seed: int) -> NDArray[np.int64]:
+def sample_mode_paths(
+    resp: TrialResponses,
+    lambda_b: float,
+    noise_scale: float,
+    switch_prob: float,
+    *,
+    num_samples: int,
+    seed: int,
+) -> NDArray[np.int64]:
     """Joint posterior draws of τ_{0:T−1} with ``infer_discrete(temperature=1)``.
 
     Forward-filter backward-sample through Pyro's enumeration; returns

@@ -59,8 +59,13 @@ from numpy.typing import NDArray
 
 from cadet_ppl.likelihood import gp_predictive_cov
 
-__all__ = ["AdhesionJacobianGP", "CoupledGate", "GPHyperparameters", "default_lengthscale",
-           "local_jacobian_estimate"]
+__all__ = [
+    "AdhesionJacobianGP",
+    "CoupledGate",
+    "GPHyperparameters",
+    "default_lengthscale",
+    "local_jacobian_estimate",
+]
 
 Array = NDArray[np.float64]
 
@@ -173,8 +178,9 @@ motion, and inverting them turns Δp noise into large spurious Jacobian entries
 for 0.4 mm observed, flipping a coupled belief to decoupled in one cycle)."""
 
 
-def local_jacobian_estimate(dG: Array, dP: Array, rcond: float = 1e-3,
-                            atol: float = DEFAULT_PINV_ATOL_MM) -> Array | None:
+def local_jacobian_estimate(
+    dG: Array, dP: Array, rcond: float = 1e-3, atol: float = DEFAULT_PINV_ATOL_MM
+) -> Array | None:
     """Ĵ_adh = ΔP ΔG^† from a window of pairs (§IV-B).
 
     Args:
@@ -225,8 +231,9 @@ def _model_class() -> Any:
                 self.covar_module = gpytorch.kernels.ScaleKernel(gpytorch.kernels.RBFKernel())
 
             def forward(self, x: Any) -> Any:
-                return gpytorch.distributions.MultivariateNormal(self.mean_module(x),
-                                                                 self.covar_module(x))
+                return gpytorch.distributions.MultivariateNormal(
+                    self.mean_module(x), self.covar_module(x)
+                )
 
         _MODEL_CLASS = JacobianElementsGP
     return _MODEL_CLASS
@@ -337,8 +344,9 @@ class AdhesionJacobianGP:
         self._win_dp.append(dp.copy())
         if len(self._win_dg) < self.min_pairs:
             return False
-        J = local_jacobian_estimate(np.array(self._win_dg), np.array(self._win_dp),
-                                    self.pinv_rcond, self.pinv_atol)
+        J = local_jacobian_estimate(
+            np.array(self._win_dg), np.array(self._win_dp), self.pinv_rcond, self.pinv_atol
+        )
         if J is None:
             return False
         self._add_training_point(g, J.ravel())
@@ -408,9 +416,11 @@ class AdhesionJacobianGP:
             loss = -mll(model(x), y).sum()
             loss.backward()
             opt.step()
-        hp = GPHyperparameters(float(model.covar_module.base_kernel.lengthscale.item()),
-                               float(model.covar_module.outputscale.item()),
-                               float(model.likelihood.noise.item()))
+        hp = GPHyperparameters(
+            float(model.covar_module.base_kernel.lengthscale.item()),
+            float(model.covar_module.outputscale.item()),
+            float(model.likelihood.noise.item()),
+        )
         self.set_hyperparameters(hp)
         return hp
 
@@ -500,7 +510,8 @@ class AdhesionJacobianGP:
         x = torch.as_tensor(self._X, dtype=f64).expand(B, self.n_train, self.n_g)
         y = torch.as_tensor(self._Y.T.copy(), dtype=f64)
         lik = gpytorch.likelihoods.GaussianLikelihood(
-            noise_constraint=gpytorch.constraints.GreaterThan(1e-12)).to(f64)
+            noise_constraint=gpytorch.constraints.GreaterThan(1e-12)
+        ).to(f64)
         model = _model_class()(x, y, lik).to(f64)
         hp = self.hyperparameters
         model.covar_module.base_kernel.lengthscale = torch.tensor(hp.lengthscale, dtype=f64)

@@ -8,9 +8,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+
+if TYPE_CHECKING:
+    from cadet_ppl.config import CadetConfig
 
 from cadet_ppl.proxy_response import ProxyResponse
 
@@ -22,8 +26,9 @@ DEFAULT_EPS_DTR_MM = 1e-6
 def _points(name: str, x: ArrayLike, dim: int) -> Array:
     a = np.asarray(x, dtype=np.float64)
     if a.ndim < 1 or a.shape[-1] == 0 or a.shape[-1] % dim != 0:
-        raise ValueError(f"{name}: expected flattened {dim}-D points of shape (..., {dim}·N_f), "
-                         f"got {a.shape}")
+        raise ValueError(
+            f"{name}: expected flattened {dim}-D points of shape (..., {dim}·N_f), got {a.shape}"
+        )
     if not np.all(np.isfinite(a)):
         raise ValueError(f"{name}: expected finite values (got NaN or inf)")
     return a.reshape(*a.shape[:-1], -1, dim)
@@ -40,15 +45,16 @@ def shape_error(p: ArrayLike, p_desired: ArrayLike, *, dim: int = 2) -> float | 
     P = _points("p", p, dim)
     D = _points("p_desired", p_desired, dim)
     if P.shape[-2:] != D.shape[-2:]:
-        raise ValueError(f"p_desired: expected {P.shape[-2] * dim} values like p, got "
-                         f"{D.shape[-2] * dim}")
+        raise ValueError(
+            f"p_desired: expected {P.shape[-2] * dim} values like p, got {D.shape[-2] * dim}"
+        )
     e = np.linalg.norm(P - D, axis=-1).mean(axis=-1)
     return float(e) if e.ndim == 0 else e
 
 
-def deformation_transmission_ratio(dp: ArrayLike, dg: ArrayLike, *,
-                                   eps_dtr: float = DEFAULT_EPS_DTR_MM,
-                                   dim: int = 2) -> float | Array:
+def deformation_transmission_ratio(
+    dp: ArrayLike, dg: ArrayLike, *, eps_dtr: float = DEFAULT_EPS_DTR_MM, dim: int = 2
+) -> float | Array:
     """DTR α_t (§VII): mean target over mean proxy feature displacement.
 
     .. math::
@@ -63,10 +69,12 @@ def deformation_transmission_ratio(dp: ArrayLike, dg: ArrayLike, *,
     P = _points("dp", dp, dim)
     G = _points("dg", dg, dim)
     if P.shape[:-2] != G.shape[:-2]:
-        raise ValueError(f"dg: expected the same leading shape as dp {P.shape[:-2]}, "
-                         f"got {G.shape[:-2]}")
-    a = np.linalg.norm(P, axis=-1).mean(axis=-1) / (np.linalg.norm(G, axis=-1).mean(axis=-1)
-                                                     + eps_dtr)
+        raise ValueError(
+            f"dg: expected the same leading shape as dp {P.shape[:-2]}, got {G.shape[:-2]}"
+        )
+    a = np.linalg.norm(P, axis=-1).mean(axis=-1) / (
+        np.linalg.norm(G, axis=-1).mean(axis=-1) + eps_dtr
+    )
     return float(a) if a.ndim == 0 else a
 
 
@@ -85,8 +93,9 @@ def belief_entropy(probs: ArrayLike) -> float:
     return float(-np.sum(nz * np.log(nz)))
 
 
-def settlement_condition(e_t: float, u: ArrayLike, *, eps_p: float = 5.0,
-                         eps_u: float = 0.6) -> bool:
+def settlement_condition(
+    e_t: float, u: ArrayLike, *, eps_p: float = 5.0, eps_u: float = 0.6
+) -> bool:
     """Eq. (settlement_condition): e_t ≤ ε_p and ‖u*_t‖₂ ≤ ε_u (mm)."""
     u = np.asarray(u, dtype=np.float64)
     if not math.isfinite(e_t) or not np.all(np.isfinite(u)):
@@ -117,15 +126,21 @@ class Settlement:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"{name}={v!r}: expected a finite number > 0 (mm)")
-        if not isinstance(self.n_cycles, int) or isinstance(self.n_cycles, bool) \
-                or self.n_cycles < 1:
+        if (
+            not isinstance(self.n_cycles, int)
+            or isinstance(self.n_cycles, bool)
+            or self.n_cycles < 1
+        ):
             raise ValueError(f"n_cycles={self.n_cycles!r}: expected an integer >= 1")
 
     @classmethod
-    def from_config(cls, config: object) -> Settlement:
+    def from_config(cls, config: CadetConfig) -> Settlement:
         """From a :class:`cadet_ppl.config.CadetConfig` (settle_error_mm, ...)."""
-        return cls(float(config.settle_error_mm), float(config.settle_command_mm),  # type: ignore[attr-defined]
-                   int(config.settle_cycles))  # type: ignore[attr-defined]
+        return cls(
+            float(config.settle_error_mm),
+            float(config.settle_command_mm),
+            int(config.settle_cycles),
+        )
 
     def update(self, e_t: float, u: ArrayLike) -> bool:
         """n_s ← n_s + 1 if the condition holds, else 0; returns n_s ≥ N_s."""
@@ -155,8 +170,10 @@ def gaussian_kl(mean0: ArrayLike, cov0: ArrayLike, mean1: ArrayLike, cov1: Array
     S0, S1 = np.asarray(cov0, dtype=np.float64), np.asarray(cov1, dtype=np.float64)
     d = m0.shape[0]
     if m0.shape != (d,) or m1.shape != (d,) or S0.shape != (d, d) or S1.shape != (d, d):
-        raise ValueError(f"mean0/mean1/cov0/cov1: expected shapes (d,), (d,), (d, d), (d, d); "
-                         f"got {m0.shape}, {m1.shape}, {S0.shape}, {S1.shape}")
+        raise ValueError(
+            f"mean0/mean1/cov0/cov1: expected shapes (d,), (d,), (d, d), (d, d); "
+            f"got {m0.shape}, {m1.shape}, {S0.shape}, {S1.shape}"
+        )
     for name, a in (("mean0", m0), ("mean1", m1), ("cov0", S0), ("cov1", S1)):
         if not np.all(np.isfinite(a)):
             raise ValueError(f"{name}: expected finite values (got NaN or inf)")

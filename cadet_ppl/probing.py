@@ -42,8 +42,16 @@ from numpy.typing import NDArray
 
 from cadet_ppl.likelihood import N_MODES, CompiledLikelihood, gp_predictive_cov
 
-__all__ = ["POLICIES", "ProbeChoice", "Prober", "belief_entropy", "candidate_directions",
-           "moment_matched_entropy", "mutual_information", "mutual_information_bruteforce"]
+__all__ = [
+    "POLICIES",
+    "ProbeChoice",
+    "Prober",
+    "belief_entropy",
+    "candidate_directions",
+    "moment_matched_entropy",
+    "mutual_information",
+    "mutual_information_bruteforce",
+]
 
 Array = NDArray[np.float64]
 POLICIES = ("eig", "mi", "random")
@@ -81,10 +89,16 @@ def belief_entropy(belief_probs: Array) -> float:
 # --------------------------------------------------------------- validation
 def _check_belief(belief_probs: Any) -> Array:
     b = np.asarray(belief_probs, dtype=float)
-    if b.shape != (N_MODES,) or not np.all(np.isfinite(b)) or np.any(b < 0) \
-            or abs(float(b.sum()) - 1.0) > 1e-6:
-        raise ValueError(f"belief_probs: expected a probability vector of shape (3,) "
-                         f"(finite, >= 0, summing to 1), got {np.asarray(belief_probs)!r}")
+    if (
+        b.shape != (N_MODES,)
+        or not np.all(np.isfinite(b))
+        or np.any(b < 0)
+        or abs(float(b.sum()) - 1.0) > 1e-6
+    ):
+        raise ValueError(
+            f"belief_probs: expected a probability vector of shape (3,) "
+            f"(finite, >= 0, summing to 1), got {np.asarray(belief_probs)!r}"
+        )
     return b / b.sum()
 
 
@@ -104,8 +118,9 @@ def _check_actions(U: Any, m: int) -> Array:
     if a.ndim == 1:
         a = a[None]
     if a.ndim != 2 or a.shape[1] != m or not np.all(np.isfinite(a)):
-        raise ValueError(f"U: expected finite probes of shape (N_c, m={m}), "
-                         f"got {np.asarray(U).shape}")
+        raise ValueError(
+            f"U: expected finite probes of shape (N_c, m={m}), got {np.asarray(U).shape}"
+        )
     return a
 
 
@@ -126,8 +141,10 @@ def candidate_directions(
     d = None if task_direction is None else np.asarray(task_direction, dtype=float)
     if d is not None:
         if d.shape != (m,) or not np.all(np.isfinite(d)):
-            raise ValueError(f"task_direction: expected None or a finite vector of shape "
-                             f"(m={m},), got {np.asarray(task_direction).shape}")
+            raise ValueError(
+                f"task_direction: expected None or a finite vector of shape "
+                f"(m={m},), got {np.asarray(task_direction).shape}"
+            )
         nd = float(np.linalg.norm(d))
         d = d / nd if nd > 1e-12 else None
     if d is None:
@@ -187,8 +204,8 @@ def moment_matched_entropy(
     C0[n_g:, n_g:] = R + b1 * (mu_J @ SmT + np.diag(var_J @ np.diag(S)))
     # mean spread Σ_k b_k (μ_k − μ̄)(μ_k − μ̄)ᵀ: with μ_k = [λ_k a; 𝟙[k=1] μ_J a] it is
     # W ⊙ (y yᵀ), y = [a; μ_J a], W's blocks from α_k = λ_k − λ̄, β_k = 𝟙[k=1] − b_1
-    a = U @ proxy.A_n.T                                   # (N_c, n_g) A_n δu
-    y = np.concatenate([a, a @ mu_J.T], axis=1)           # (N_c, n)
+    a = U @ proxy.A_n.T  # (N_c, n_g) A_n δu
+    y = np.concatenate([a, a @ mu_J.T], axis=1)  # (N_c, n)
     lam_k = np.array([1.0, 1.0, lam])
     alpha = lam_k - b @ lam_k
     beta = np.array([0.0, 1.0, 0.0]) - b1
@@ -211,7 +228,7 @@ class _Mode1Cov:
     def __init__(self, R: Array, r_diag: bool, gp: Array) -> None:
         self.diag = r_diag
         if r_diag:
-            self.v = np.diag(R) + gp                                   # (..., n_p)
+            self.v = np.diag(R) + gp  # (..., n_p)
             self.sd = np.sqrt(self.v)
             self.logdet = np.sum(np.log(self.v), axis=-1)
         else:
@@ -282,22 +299,28 @@ def mutual_information(
     n_g, n_p = proxy.n_g, likelihood.n_p
     mu_J = _check_matrix("mu_J", mu_J, (n_p, n_g))
     var_J = _check_matrix("var_J", var_J, (n_p, n_g), nonneg=True)
-    if isinstance(n_samples, bool) or not isinstance(n_samples, (int, np.integer)) \
-            or n_samples < 2:
+    if isinstance(n_samples, bool) or not isinstance(n_samples, (int, np.integer)) or n_samples < 2:
         raise ValueError(f"n_samples={n_samples!r}: expected an integer >= 2")
-    return _mutual_information(likelihood, _noise_factors(likelihood), b, U, mu_J, var_J,
-                               int(n_samples), rng)
+    return _mutual_information(
+        likelihood, _noise_factors(likelihood), b, U, mu_J, var_J, int(n_samples), rng
+    )
 
 
 def _mutual_information(
-    likelihood: CompiledLikelihood, cache: dict[str, Any], b: Array, U: Array,
-    mu_J: Array, var_J: Array, n_samples: int, rng: np.random.Generator,
+    likelihood: CompiledLikelihood,
+    cache: dict[str, Any],
+    b: Array,
+    U: Array,
+    mu_J: Array,
+    var_J: Array,
+    n_samples: int,
+    rng: np.random.Generator,
 ) -> Array:
     n_g, n_p = likelihood.proxy.n_g, likelihood.n_p
     half = (int(n_samples) + 1) // 2
     eg = rng.standard_normal((half, n_g))
     ep = rng.standard_normal((half, n_p))
-    eg, ep = np.vstack([eg, -eg]), np.vstack([ep, -ep])       # (S, ·), antithetic
+    eg, ep = np.vstack([eg, -eg]), np.vstack([ep, -ep])  # (S, ·), antithetic
     expected_h = _expected_posterior_entropy(likelihood, cache, b, U, mu_J, var_J, eg, ep)
     h_b = belief_entropy(b)
     return np.clip(h_b - expected_h, 0.0, h_b)
@@ -307,13 +330,24 @@ def _noise_factors(likelihood: CompiledLikelihood) -> dict[str, Any]:
     """Cholesky factors of Σ_n and R and their inverses (once per Prober)."""
     L_n = np.linalg.cholesky(likelihood.proxy.Sigma_n)
     L_R = np.linalg.cholesky(likelihood.R)
-    return {"L_n": L_n, "L_n_inv": np.linalg.inv(L_n), "L_R": L_R,
-            "L_R_inv": np.linalg.inv(L_R), "r_diag": likelihood.R_is_diagonal}
+    return {
+        "L_n": L_n,
+        "L_n_inv": np.linalg.inv(L_n),
+        "L_R": L_R,
+        "L_R_inv": np.linalg.inv(L_R),
+        "r_diag": likelihood.R_is_diagonal,
+    }
 
 
 def _expected_posterior_entropy(
-    likelihood: CompiledLikelihood, cache: dict[str, Any], b: Array, U: Array,
-    mu_J: Array, var_J: Array, eg: Array, ep: Array,
+    likelihood: CompiledLikelihood,
+    cache: dict[str, Any],
+    b: Array,
+    U: Array,
+    mu_J: Array,
+    var_J: Array,
+    eg: Array,
+    ep: Array,
 ) -> Array:
     """Σ_k b_k mean_s H(τ | 𝒴_ks) for given standard-normal draws eg (S, n_g), ep (S, n_p).
 
@@ -322,19 +356,19 @@ def _expected_posterior_entropy(
     proxy, R = likelihood.proxy, likelihood.R
     lam = (1.0, 1.0, float(proxy.lambda_b))
     r_diag = cache["r_diag"]
-    a = U @ proxy.A_n.T                                   # (C, n_g) nominal mean A_n δu
-    w = a @ cache["L_n_inv"].T                            # L_n⁻¹ a
-    ww = np.sum(w * w, axis=1)                            # (C,)
-    e = eg @ cache["L_n"].T                               # (S, n_g) Σ_n^{1/2} ε_g
-    ew = eg @ w.T                                         # (S, C)  ε_g · L_n⁻¹ a
+    a = U @ proxy.A_n.T  # (C, n_g) nominal mean A_n δu
+    w = a @ cache["L_n_inv"].T  # L_n⁻¹ a
+    ww = np.sum(w * w, axis=1)  # (C,)
+    e = eg @ cache["L_n"].T  # (S, n_g) Σ_n^{1/2} ε_g
+    ew = eg @ w.T  # (S, C)  ε_g · L_n⁻¹ a
     noise_R = ep * np.sqrt(np.diag(R)) if r_diag else ep @ cache["L_R"].T  # (S, n_p)
-    aJ = a @ mu_J.T                                       # (C, n_p)
-    eJ = e @ mu_J.T                                       # (S, n_p)
-    gp_a2 = (a * a) @ var_J.T                             # (C, n_p)
-    gp_e2 = (e * e) @ var_J.T                             # (S, n_p)
+    aJ = a @ mu_J.T  # (C, n_p)
+    eJ = e @ mu_J.T  # (S, n_p)
+    gp_a2 = (a * a) @ var_J.T  # (C, n_p)
+    gp_e2 = (e * e) @ var_J.T  # (S, n_p)
     gp_ae = np.matmul(e[None], (a[:, :, None] * var_J.T[None]))  # (C, S, n_p)
     logdet_R = 2.0 * float(np.sum(np.log(np.diag(cache["L_R"]))))
-    ep2 = np.sum(ep * ep, axis=1)                         # (S,)
+    ep2 = np.sum(ep * ep, axis=1)  # (S,)
     with np.errstate(divide="ignore"):
         log_b = np.log(b)
     expected_h = np.zeros(U.shape[0])
@@ -347,18 +381,18 @@ def _expected_posterior_entropy(
             gp = lk * lk * gp_a2[:, None] + 2.0 * lk * gp_ae + gp_e2[None]
             covs[lk] = _Mode1Cov(R, r_diag, gp)
         cov1 = covs[lk]
-        mean_p1 = lk * aJ[:, None] + eJ[None]             # μ_J Δg, (C, S, n_p)
+        mean_p1 = lk * aJ[:, None] + eJ[None]  # μ_J Δg, (C, S, n_p)
         logl = np.empty((U.shape[0], eg.shape[0], N_MODES))
         # proxy factor, up to terms common to all hypotheses (|ε_g|², log det Σ_n)
         for j in range(N_MODES):
             cj = lk - lam[j]
             logl[..., j] = -0.5 * (2.0 * cj * ew.T + cj * cj * ww[:, None])
-        if k == 1:   # Δp = μ_J Δg + Σ_p,1^{1/2} ε_p
+        if k == 1:  # Δp = μ_J Δg + Σ_p,1^{1/2} ε_p
             dp = mean_p1 + cov1.colour(ep[None])
             q_null = np.sum((dp @ cache["L_R_inv"].T) ** 2, axis=-1)
             t_null = -0.5 * (q_null + logdet_R)
             t_one = -0.5 * (ep2[None] + cov1.logdet)
-        else:        # Δp = R^{1/2} ε_p
+        else:  # Δp = R^{1/2} ε_p
             t_null = np.broadcast_to(-0.5 * (ep2 + logdet_R)[None], mean_p1.shape[:2])
             t_one = -0.5 * (cov1.quad(noise_R[None] - mean_p1) + cov1.logdet)
         logl[..., 0] += t_null
@@ -471,10 +505,14 @@ class Prober:
         n_mc: int = 64,
     ) -> None:
         if not isinstance(likelihood, CompiledLikelihood):
-            raise ValueError(f"likelihood: expected a CompiledLikelihood, "
-                             f"got {type(likelihood).__name__}")
-        if isinstance(n_candidates, bool) or not isinstance(n_candidates, (int, np.integer)) \
-                or n_candidates < 1:
+            raise ValueError(
+                f"likelihood: expected a CompiledLikelihood, got {type(likelihood).__name__}"
+            )
+        if (
+            isinstance(n_candidates, bool)
+            or not isinstance(n_candidates, (int, np.integer))
+            or n_candidates < 1
+        ):
             raise ValueError(f"n_candidates={n_candidates!r}: expected an integer >= 1")
         mag = float(magnitude) if isinstance(magnitude, (int, float, np.floating)) else math.nan
         if not (math.isfinite(mag) and mag > 0):
@@ -489,8 +527,9 @@ class Prober:
         if isinstance(n_mc, bool) or not isinstance(n_mc, (int, np.integer)) or n_mc < 2:
             raise ValueError(f"n_mc={n_mc!r}: expected an integer >= 2")
         if likelihood.proxy.m < 2:
-            raise ValueError(f"likelihood: expected an action dimension m >= 2, "
-                             f"got m={likelihood.proxy.m}")
+            raise ValueError(
+                f"likelihood: expected an action dimension m >= 2, got m={likelihood.proxy.m}"
+            )
         self.likelihood = likelihood
         self.n_candidates = int(n_candidates)
         self.magnitude = mag
@@ -506,11 +545,13 @@ class Prober:
 
     def candidates(self, task_direction: Array | None) -> Array:
         """(N_c, m) candidate probes of norm ε_probe."""
-        return self.magnitude * candidate_directions(self.m, self.n_candidates, task_direction,
-                                                     self.rng, max_tilt_deg=self.max_tilt_deg)
+        return self.magnitude * candidate_directions(
+            self.m, self.n_candidates, task_direction, self.rng, max_tilt_deg=self.max_tilt_deg
+        )
 
-    def scores(self, belief_probs: Array, U: Array, mu_J: Array, var_J: Array,
-               policy: str | None = None) -> Array:
+    def scores(
+        self, belief_probs: Array, U: Array, mu_J: Array, var_J: Array, policy: str | None = None
+    ) -> Array:
         """(N_c,) scores of the probes ``U`` under ``policy`` (default: the Prober's)."""
         pol = self.policy if policy is None else policy
         if pol == "eig":
@@ -518,15 +559,22 @@ class Prober:
         if pol == "mi":
             n_g, n_p = self.likelihood.proxy.n_g, self.likelihood.n_p
             return _mutual_information(
-                self.likelihood, self._factors, _check_belief(belief_probs),
-                _check_actions(U, self.m), _check_matrix("mu_J", mu_J, (n_p, n_g)),
-                _check_matrix("var_J", var_J, (n_p, n_g), nonneg=True), self.n_mc, self.rng)
+                self.likelihood,
+                self._factors,
+                _check_belief(belief_probs),
+                _check_actions(U, self.m),
+                _check_matrix("mu_J", mu_J, (n_p, n_g)),
+                _check_matrix("var_J", var_J, (n_p, n_g), nonneg=True),
+                self.n_mc,
+                self.rng,
+            )
         if pol == "random":
             return np.full(np.asarray(U).shape[0], np.nan)
         raise ValueError(f"policy={policy!r}: expected one of {', '.join(POLICIES)}")
 
-    def select(self, belief_probs: Array, mu_J: Array, var_J: Array,
-               task_direction: Array | None = None) -> ProbeChoice:
+    def select(
+        self, belief_probs: Array, mu_J: Array, var_J: Array, task_direction: Array | None = None
+    ) -> ProbeChoice:
         """δu* = argmax over the candidates of the policy's score (eq. sample_based_approx).
 
         Args:
@@ -545,5 +593,6 @@ class Prober:
         else:
             s = self.scores(belief_probs, U, mu_J, var_J)
             i = int(np.argmax(s))
-        return ProbeChoice(u=U[i].copy(), score=float(s[i]), scores=s, candidates=U,
-                           policy=self.policy, index=i)
+        return ProbeChoice(
+            u=U[i].copy(), score=float(s[i]), scores=s, candidates=U, policy=self.policy, index=i
+        )

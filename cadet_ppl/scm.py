@@ -74,8 +74,7 @@ def _t(x: ArrayLike | Tensor) -> Tensor:
 
 
 def _check_matrix(name: str, x: Any, shape: tuple[int, ...], form: str) -> Array:
-    a = np.asarray(x.detach().cpu().numpy() if isinstance(x, torch.Tensor) else x,
-                   dtype=np.float64)
+    a = np.asarray(x.detach().cpu().numpy() if isinstance(x, torch.Tensor) else x, dtype=np.float64)
     if a.shape != shape:
         raise ValueError(f"{name}: expected {form} of shape {shape}, got {a.shape}")
     if not np.all(np.isfinite(a)):
@@ -156,8 +155,7 @@ class ScmParameters:
 # whose λ_b is a tensor carrying a gradient, as cadet_ppl.hmm uses) works.
 
 
-def proxy_response_dist(params: ScmParameters, u: Tensor,
-                        tau: Tensor) -> dist.MultivariateNormal:
+def proxy_response_dist(params: ScmParameters, u: Tensor, tau: Tensor) -> dist.MultivariateNormal:
     """P(Δg | u, τ) = N(Δg; λ_τ A_n u, Σ_n): P_n for τ ∈ {0, 1}, P_stiff for τ = 2 (§IV-C).
 
     ``u`` (..., m); ``tau`` an integer tensor broadcastable with u's batch shape
@@ -168,8 +166,9 @@ def proxy_response_dist(params: ScmParameters, u: Tensor,
     return dist.MultivariateNormal(mean, scale_tril=params.scale_tril_n)
 
 
-def target_response_dist(params: ScmParameters, dg: Tensor, tau: Tensor, mu_J: Tensor,
-                         var_J: Tensor) -> dist.MultivariateNormal:
+def target_response_dist(
+    params: ScmParameters, dg: Tensor, tau: Tensor, mu_J: Tensor, var_J: Tensor
+) -> dist.MultivariateNormal:
     """P(Δp | Δg, τ): the transmission factor of eqs. (L=0), (L=1), (L=2).
 
     .. math::
@@ -189,9 +188,17 @@ def target_response_dist(params: ScmParameters, dg: Tensor, tau: Tensor, mu_J: T
     return dist.MultivariateNormal(mean, covariance_matrix=cov)
 
 
-def observe_step(params: ScmParameters, u: Tensor, tau: Tensor, *, mu_J: Tensor, var_J: Tensor,
-                 dg: Tensor | None = None, dp: Tensor | None = None,
-                 suffix: str = "") -> tuple[Tensor, Tensor]:
+def observe_step(
+    params: ScmParameters,
+    u: Tensor,
+    tau: Tensor,
+    *,
+    mu_J: Tensor,
+    var_J: Tensor,
+    dg: Tensor | None = None,
+    dp: Tensor | None = None,
+    suffix: str = "",
+) -> tuple[Tensor, Tensor]:
     """The per-step observation block Y = [Δg; Δp] given u and τ (§IV-C decomposition).
 
     ``L(Y | τ, u) = p(Δp | Δg, τ) · p(Δg | u, τ)``: samples (or observes, when
@@ -207,9 +214,16 @@ def observe_step(params: ScmParameters, u: Tensor, tau: Tensor, *, mu_J: Tensor,
 # --------------------------------------------------------------------------- the model
 
 
-def model(params: ScmParameters, u: Tensor, *, mu_J: Tensor, var_J: Tensor,
-          dg: Tensor | None = None, dp: Tensor | None = None,
-          belief: Tensor | None = None) -> tuple[Tensor, Tensor, Tensor]:
+def model(
+    params: ScmParameters,
+    u: Tensor,
+    *,
+    mu_J: Tensor,
+    var_J: Tensor,
+    dg: Tensor | None = None,
+    dp: Tensor | None = None,
+    belief: Tensor | None = None,
+) -> tuple[Tensor, Tensor, Tensor]:
     """The one-step SCM (§IV) as a Pyro model; returns (τ, Δg, Δp).
 
     Args:
@@ -229,8 +243,9 @@ def model(params: ScmParameters, u: Tensor, *, mu_J: Tensor, var_J: Tensor,
     """
     u = _t(u)
     if u.ndim < 1 or u.ndim > 3 or u.shape[-1] != params.m:
-        raise ValueError(f"u: expected shape (m,), (N, m) or (C, N, m) with m={params.m}, "
-                         f"got {tuple(u.shape)}")
+        raise ValueError(
+            f"u: expected shape (m,), (N, m) or (C, N, m) with m={params.m}, got {tuple(u.shape)}"
+        )
     b = _t(UNIFORM_BELIEF if belief is None else belief)
     batch = tuple(u.shape[:-1])
     with contextlib.ExitStack() as stack:
@@ -241,9 +256,15 @@ def model(params: ScmParameters, u: Tensor, *, mu_J: Tensor, var_J: Tensor,
         with poutine.mask(mask=False):
             u = pyro.sample("u", dist.Delta(u, event_dim=1), obs=u)
         tau = pyro.sample("tau", dist.Categorical(probs=b), infer={"enumerate": "parallel"})
-        dg, dp = observe_step(params, u, tau, mu_J=_t(mu_J), var_J=_t(var_J),
-                              dg=None if dg is None else _t(dg),
-                              dp=None if dp is None else _t(dp))
+        dg, dp = observe_step(
+            params,
+            u,
+            tau,
+            mu_J=_t(mu_J),
+            var_J=_t(var_J),
+            dg=None if dg is None else _t(dg),
+            dp=None if dp is None else _t(dp),
+        )
     return tau, dg, dp
 
 
@@ -259,12 +280,14 @@ def intervene(du: ArrayLike | Tensor, fn: Callable[..., Any] = model) -> Callabl
 # --------------------------------------------------------------------------- helpers
 
 
-def _check_obs(params: ScmParameters, u: Any, dg: Any, dp: Any, mu_J: Any,
-               var_J: Any) -> tuple[Any, ...]:
+def _check_obs(
+    params: ScmParameters, u: Any, dg: Any, dp: Any, mu_J: Any, var_J: Any
+) -> tuple[Any, ...]:
     u_a = np.asarray(u, dtype=np.float64)
     if u_a.ndim < 1 or u_a.ndim > 3 or u_a.shape[-1] != params.m:
-        raise ValueError(f"u: expected shape (m,), (N, m) or (C, N, m) with m={params.m}, "
-                         f"got {u_a.shape}")
+        raise ValueError(
+            f"u: expected shape (m,), (N, m) or (C, N, m) with m={params.m}, got {u_a.shape}"
+        )
     batch = u_a.shape[:-1]
     out: list[Array | None] = [_check_matrix("u", u_a, u_a.shape, "a finite action array")]
     for name, x, n in (("dg", dg, params.n_g), ("dp", dp, params.n_p)):
@@ -276,19 +299,29 @@ def _check_obs(params: ScmParameters, u: Any, dg: Any, dp: Any, mu_J: Any,
     for name, x in (("mu_J", mu_J), ("var_J", var_J)):
         a = np.asarray(x, dtype=np.float64)
         if a.shape[-2:] != (params.n_p, params.n_g) or a.ndim > 2 + len(batch):
-            raise ValueError(f"{name}: expected shape (n_p, n_g)=({params.n_p}, {params.n_g}) "
-                             f"or batch+(n_p, n_g), got {a.shape}")
+            raise ValueError(
+                f"{name}: expected shape (n_p, n_g)=({params.n_p}, {params.n_g}) "
+                f"or batch+(n_p, n_g), got {a.shape}"
+            )
         out.append(_check_matrix(name, a, a.shape, "a finite array"))
     if np.any(np.asarray(out[-1]) < 0):
         raise ValueError("var_J: expected non-negative element-wise variances")
     return tuple(None if a is None else _t(a) for a in out)
 
 
-def _enumerated_trace(params: ScmParameters, u: Tensor, dg: Tensor, dp: Tensor, mu_J: Tensor,
-                      var_J: Tensor, belief: Tensor | None) -> Any:
+def _enumerated_trace(
+    params: ScmParameters,
+    u: Tensor,
+    dg: Tensor,
+    dp: Tensor,
+    mu_J: Tensor,
+    var_J: Tensor,
+    belief: Tensor | None,
+) -> Any:
     enum_model = poutine.enum(model, first_available_dim=-1 - MAX_PLATE_NESTING)
-    tr = poutine.trace(enum_model).get_trace(params, u, mu_J=mu_J, var_J=var_J, dg=dg, dp=dp,
-                                             belief=belief)
+    tr = poutine.trace(enum_model).get_trace(
+        params, u, mu_J=mu_J, var_J=var_J, dg=dg, dp=dp, belief=belief
+    )
     tr.compute_log_prob()
     return tr
 
@@ -299,8 +332,14 @@ def _to_batch_last(x: Tensor, batch: tuple[int, ...]) -> Tensor:
     return torch.broadcast_to(x, full).reshape(N_MODES, -1).T.reshape(*batch, N_MODES)
 
 
-def log_likelihoods(params: ScmParameters, u: ArrayLike, dg: ArrayLike, dp: ArrayLike,
-                    mu_J: ArrayLike, var_J: ArrayLike) -> Array:
+def log_likelihoods(
+    params: ScmParameters,
+    u: ArrayLike,
+    dg: ArrayLike,
+    dp: ArrayLike,
+    mu_J: ArrayLike,
+    var_J: ArrayLike,
+) -> Array:
     """Per-mode log L(Y | τ=k, u) by Pyro enumeration of τ (eqs. L=0, L=1, L=2).
 
     Traces the model under ``poutine.enum`` (τ at dim -3) and sums the
@@ -316,9 +355,15 @@ def log_likelihoods(params: ScmParameters, u: ArrayLike, dg: ArrayLike, dp: Arra
     return _to_batch_last(ll, tuple(u_t.shape[:-1])).numpy()
 
 
-def mode_posterior(params: ScmParameters, u: ArrayLike, dg: ArrayLike, dp: ArrayLike,
-                   mu_J: ArrayLike, var_J: ArrayLike,
-                   belief: ArrayLike = UNIFORM_BELIEF) -> Array:
+def mode_posterior(
+    params: ScmParameters,
+    u: ArrayLike,
+    dg: ArrayLike,
+    dp: ArrayLike,
+    mu_J: ArrayLike,
+    var_J: ArrayLike,
+    belief: ArrayLike = UNIFORM_BELIEF,
+) -> Array:
     """Posterior P(τ | Y, do(u)) of each batch element by exact enumeration (eq. bayes).
 
     b'(k) ∝ L(Y | τ=k, u) b(k), normalised with log-sum-exp over the enumerated
@@ -363,10 +408,16 @@ def _seed_from(seed: int | np.random.Generator | torch.Generator) -> int:
     raise ValueError(f"seed: expected an int, numpy Generator or torch Generator, got {seed!r}")
 
 
-def sample_observations(params: ScmParameters, u: ArrayLike, mu_J: ArrayLike, var_J: ArrayLike,
-                        *, seed: int | np.random.Generator | torch.Generator,
-                        mode: int | ArrayLike | None = None,
-                        belief: ArrayLike = UNIFORM_BELIEF) -> SampledObservations:
+def sample_observations(
+    params: ScmParameters,
+    u: ArrayLike,
+    mu_J: ArrayLike,
+    var_J: ArrayLike,
+    *,
+    seed: int | np.random.Generator | torch.Generator,
+    mode: int | ArrayLike | None = None,
+    belief: ArrayLike = UNIFORM_BELIEF,
+) -> SampledObservations:
     """Draw (τ, Δg, Δp) from the SCM for the actions ``u`` (the generative use of §IV).
 
     Args:
@@ -387,8 +438,10 @@ def sample_observations(params: ScmParameters, u: ArrayLike, mu_J: ArrayLike, va
     if mode is not None:
         tau = np.broadcast_to(np.asarray(mode), batch)
         if not np.issubdtype(tau.dtype, np.integer) or np.any((tau < 0) | (tau >= N_MODES)):
-            raise ValueError(f"mode: expected an integer in {{0, 1, 2}} (or an array of them "
-                             f"with shape {batch}), got {mode!r}")
+            raise ValueError(
+                f"mode: expected an integer in {{0, 1, 2}} (or an array of them "
+                f"with shape {batch}), got {mode!r}"
+            )
         fn = poutine.condition(model, data={"tau": torch.as_tensor(np.array(tau))})
     b = np.asarray(belief, dtype=np.float64)
     if b.shape != (N_MODES,) or np.any(b < 0) or not np.isfinite(b.sum()) or b.sum() <= 0:
@@ -396,5 +449,9 @@ def sample_observations(params: ScmParameters, u: ArrayLike, mu_J: ArrayLike, va
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(_seed_from(seed))
         tau_s, dg, dp = fn(params, u_t, mu_J=mu_t, var_J=var_t, belief=_t(b / b.sum()))
-    return SampledObservations(u=u_t.numpy().copy(), tau=tau_s.long().numpy().reshape(batch),
-                               dg=dg.detach().numpy().copy(), dp=dp.detach().numpy().copy())
+    return SampledObservations(
+        u=u_t.numpy().copy(),
+        tau=tau_s.long().numpy().reshape(batch),
+        dg=dg.detach().numpy().copy(),
+        dp=dp.detach().numpy().copy(),
+    )

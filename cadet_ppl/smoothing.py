@@ -72,10 +72,16 @@ class ModeChange:
         return self.filter_cycle - self.smoothed_cycle
 
     def to_dict(self) -> dict[str, Any]:
-        return {"cycle": self.cycle, "from": MODES[self.from_mode], "to": MODES[self.to_mode],
-                "segment_end": self.segment_end, "filter_cycle": self.filter_cycle,
-                "hmm_filter_cycle": self.hmm_filter_cycle,
-                "smoothed_cycle": self.smoothed_cycle, "lead_cycles": self.lead}
+        return {
+            "cycle": self.cycle,
+            "from": MODES[self.from_mode],
+            "to": MODES[self.to_mode],
+            "segment_end": self.segment_end,
+            "filter_cycle": self.filter_cycle,
+            "hmm_filter_cycle": self.hmm_filter_cycle,
+            "smoothed_cycle": self.smoothed_cycle,
+            "lead_cycles": self.lead,
+        }
 
 
 @dataclass(frozen=True)
@@ -108,9 +114,13 @@ class SmoothingResult:
         r = self.responses
         leads = [c.lead for c in self.changes if c.lead is not None]
         out: dict[str, Any] = {
-            "source": r.source, "cycles": len(r), "n_initial": r.n_initial,
-            "switch_prob": self.switch_prob, "lambda_b": self.lambda_b,
-            "target_noise_mm": self.noise_scale, "log_marginal": self.log_marginal,
+            "source": r.source,
+            "cycles": len(r),
+            "n_initial": r.n_initial,
+            "switch_prob": self.switch_prob,
+            "lambda_b": self.lambda_b,
+            "target_noise_mm": self.noise_scale,
+            "log_marginal": self.log_marginal,
             "reference": self.reference,
             "disagreement_cycles": self.disagreements().tolist(),
             "mode_changes": [c.to_dict() for c in self.changes],
@@ -121,21 +131,27 @@ class SmoothingResult:
             out["accuracy"] = {
                 "smoothed": float(np.mean(np.argmax(self.smoothed, 1) == r.true_mode)),
                 "hmm_filter": float(np.mean(np.argmax(self.hmm_filtered, 1) == r.true_mode)),
-                "online_filter": float(np.mean(
-                    np.argmax(r.filter_belief[ok], 1) == r.true_mode[ok])) if ok.any() else None,
+                "online_filter": float(
+                    np.mean(np.argmax(r.filter_belief[ok], 1) == r.true_mode[ok])
+                )
+                if ok.any()
+                else None,
             }
         if per_cycle:
             out["smoothed"] = np.round(self.smoothed, 6).tolist()
             out["hmm_filtered"] = np.round(self.hmm_filtered, 6).tolist()
-            out["filter_belief"] = [None if not v else np.round(b, 6).tolist()
-                                    for b, v in zip(r.filter_belief, r.filter_valid)]
+            out["filter_belief"] = [
+                None if not v else np.round(b, 6).tolist()
+                for b, v in zip(r.filter_belief, r.filter_valid)
+            ]
             if r.true_mode is not None:
                 out["true_mode"] = r.true_mode.tolist()
         return out
 
 
-def detection_cycle(map_modes: NDArray[np.int64], mode: int, search_start: int,
-                    segment_end: int) -> int | None:
+def detection_cycle(
+    map_modes: NDArray[np.int64], mode: int, search_start: int, segment_end: int
+) -> int | None:
     """First c ≥ ``search_start`` with ``map_modes[c:segment_end] == mode`` throughout.
 
     ``map_modes`` uses −1 for cycles without a posterior. None if the arg max at
@@ -166,8 +182,9 @@ def _segments(modes: NDArray[np.int64], min_run: int) -> list[tuple[int, int, in
     return [(a, b, k) for a, b, k in merged]
 
 
-def mode_changes(resp: TrialResponses, smoothed: Array, hmm_filtered: Array, *,
-                 min_run: int = DEFAULT_MIN_RUN) -> tuple[str, list[ModeChange]]:
+def mode_changes(
+    resp: TrialResponses, smoothed: Array, hmm_filtered: Array, *, min_run: int = DEFAULT_MIN_RUN
+) -> tuple[str, list[ModeChange]]:
     """The trial's mode changes and each posterior's detection cycle (module docstring)."""
     if resp.true_mode is not None and np.all(resp.true_mode >= 0):
         reference, segs = "true_mode", _segments(resp.true_mode, 1)
@@ -177,18 +194,29 @@ def mode_changes(resp: TrialResponses, smoothed: Array, hmm_filtered: Array, *,
     hmap, smap = np.argmax(hmm_filtered, 1), np.argmax(smoothed, 1)
     changes = []
     for (prev_start, _, prev_k), (start, end, k) in zip(segs[:-1], segs[1:]):
-        changes.append(ModeChange(
-            cycle=start, from_mode=prev_k, to_mode=k, segment_end=end,
-            filter_cycle=detection_cycle(fmap, k, prev_start, end),
-            hmm_filter_cycle=detection_cycle(hmap, k, prev_start, end),
-            smoothed_cycle=detection_cycle(smap, k, prev_start, end)))
+        changes.append(
+            ModeChange(
+                cycle=start,
+                from_mode=prev_k,
+                to_mode=k,
+                segment_end=end,
+                filter_cycle=detection_cycle(fmap, k, prev_start, end),
+                hmm_filter_cycle=detection_cycle(hmap, k, prev_start, end),
+                smoothed_cycle=detection_cycle(smap, k, prev_start, end),
+            )
+        )
     return reference, changes
 
 
-def smooth_trial(log: Any, *, switch_prob: float = DEFAULT_SWITCH_PROB,
-                 lambda_b: float | None = None, noise_scale: float | None = None,
-                 n_initial: int | None = None, min_run: int = DEFAULT_MIN_RUN
-                 ) -> SmoothingResult:
+def smooth_trial(
+    log: Any,
+    *,
+    switch_prob: float = DEFAULT_SWITCH_PROB,
+    lambda_b: float | None = None,
+    noise_scale: float | None = None,
+    n_initial: int | None = None,
+    min_run: int = DEFAULT_MIN_RUN,
+) -> SmoothingResult:
     """Smoothed mode posterior of a trial log (a directory or a loaded TrialLog).
 
     Args:
@@ -203,41 +231,58 @@ def smooth_trial(log: Any, *, switch_prob: float = DEFAULT_SWITCH_PROB,
     """
     if not (0.0 < switch_prob < 0.5) or not math.isfinite(switch_prob):
         raise ValueError(f"switch_prob={switch_prob!r}: expected a number in (0, 0.5)")
-    resp = responses_from_log(log, n_initial=n_initial, lambda_b=lambda_b,
-                              target_noise_mm=noise_scale)
+    resp = responses_from_log(
+        log, n_initial=n_initial, lambda_b=lambda_b, target_noise_mm=noise_scale
+    )
     lam, noise = resp.proxy.lambda_b, resp.target_noise_mm
     if not (noise > 0 and math.isfinite(noise)):
         raise ValueError(f"noise_scale={noise!r}: expected a finite number > 0")
     post = forward_backward(emission_log_likelihoods(resp, lam, noise), switch_prob)
     reference, changes = mode_changes(resp, post.smoothed, post.filtered, min_run=min_run)
-    return SmoothingResult(responses=resp, smoothed=post.smoothed, hmm_filtered=post.filtered,
-                           log_marginal=post.log_marginal, switch_prob=float(switch_prob),
-                           lambda_b=lam, noise_scale=noise, reference=reference,
-                           changes=changes)
+    return SmoothingResult(
+        responses=resp,
+        smoothed=post.smoothed,
+        hmm_filtered=post.filtered,
+        log_marginal=post.log_marginal,
+        switch_prob=float(switch_prob),
+        lambda_b=lam,
+        noise_scale=noise,
+        reference=reference,
+        changes=changes,
+    )
 
 
 def format_report(res: SmoothingResult) -> str:
     """Human-readable summary (what ``cadet smooth`` prints)."""
     d = res.to_dict(per_cycle=False)
-    lines = [f"{d['source']}: {d['cycles']} responses, N_0={d['n_initial']}, "
-             f"ε={res.switch_prob:g}, λ_b={res.lambda_b:g}, R_noise scale "
-             f"{res.noise_scale:g} mm, log p(Y)={res.log_marginal:.2f}",
-             f"mode changes (from {res.reference}):"]
+    lines = [
+        f"{d['source']}: {d['cycles']} responses, N_0={d['n_initial']}, "
+        f"ε={res.switch_prob:g}, λ_b={res.lambda_b:g}, R_noise scale "
+        f"{res.noise_scale:g} mm, log p(Y)={res.log_marginal:.2f}",
+        f"mode changes (from {res.reference}):",
+    ]
     if not res.changes:
         lines.append("  none")
     for c in res.changes:
-        lines.append(f"  cycle {c.cycle:4d} {MODES[c.from_mode]}->{MODES[c.to_mode]}: "
-                     f"filter {c.filter_cycle}, HMM filter {c.hmm_filter_cycle}, "
-                     f"smoothed {c.smoothed_cycle}, lead {c.lead} cycles")
+        lines.append(
+            f"  cycle {c.cycle:4d} {MODES[c.from_mode]}->{MODES[c.to_mode]}: "
+            f"filter {c.filter_cycle}, HMM filter {c.hmm_filter_cycle}, "
+            f"smoothed {c.smoothed_cycle}, lead {c.lead} cycles"
+        )
     dis = d["disagreement_cycles"]
-    lines.append(f"filter and smoother MAP differ at {len(dis)} cycle(s)"
-                 + (f": {dis[:20]}{' ...' if len(dis) > 20 else ''}" if dis else ""))
+    lines.append(
+        f"filter and smoother MAP differ at {len(dis)} cycle(s)"
+        + (f": {dis[:20]}{' ...' if len(dis) > 20 else ''}" if dis else "")
+    )
     if "accuracy" in d:
         a = d["accuracy"]
-        lines.append("accuracy vs true_mode: smoothed {:.3f}, HMM filter {:.3f}, online filter "
-                     "{}".format(a["smoothed"], a["hmm_filter"],
-                                 "n/a" if a["online_filter"] is None
-                                 else f"{a['online_filter']:.3f}"))
+        lines.append(
+            "accuracy vs true_mode: smoothed {:.3f}, HMM filter {:.3f}, online filter {}".format(
+                a["smoothed"],
+                a["hmm_filter"],
+                "n/a" if a["online_filter"] is None else f"{a['online_filter']:.3f}",
+            )
+        )
     return "\n".join(lines)
 
 
@@ -245,11 +290,19 @@ def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="cadet smooth", description=__doc__.split("\n\n")[0])
     ap.add_argument("trial", help="trial directory (written by cadet run --out)")
     ap.add_argument("--out", default=None, help="write the comparison as JSON here")
-    ap.add_argument("--switch-prob", type=float, default=DEFAULT_SWITCH_PROB,
-                    help=f"ε, per-cycle mode-switch probability (default {DEFAULT_SWITCH_PROB})")
+    ap.add_argument(
+        "--switch-prob",
+        type=float,
+        default=DEFAULT_SWITCH_PROB,
+        help=f"ε, per-cycle mode-switch probability (default {DEFAULT_SWITCH_PROB})",
+    )
     ap.add_argument("--lambda-b", type=float, default=None, help="λ_b (default: the log's)")
-    ap.add_argument("--noise-mm", type=float, default=None,
-                    help="R_noise scale in mm (default: the log's target_noise_mm)")
+    ap.add_argument(
+        "--noise-mm",
+        type=float,
+        default=None,
+        help="R_noise scale in mm (default: the log's target_noise_mm)",
+    )
     ap.add_argument("--n-initial", type=int, default=None, help="N_0 (default: the log's)")
     return ap
 
@@ -261,8 +314,13 @@ def main(argv: list[str] | None = None) -> int:
 
     torch.set_num_threads(1)
     args = build_parser().parse_args(sys.argv[1:] if argv is None else argv)
-    res = smooth_trial(args.trial, switch_prob=args.switch_prob, lambda_b=args.lambda_b,
-                       noise_scale=args.noise_mm, n_initial=args.n_initial)
+    res = smooth_trial(
+        args.trial,
+        switch_prob=args.switch_prob,
+        lambda_b=args.lambda_b,
+        noise_scale=args.noise_mm,
+        n_initial=args.n_initial,
+    )
     print(format_report(res))
     if args.out:
         _write_json(Path(args.out), res.to_dict())

@@ -72,8 +72,9 @@ class SyntheticTrialSpec:
         """(N − 1,) the true mode of every response."""
         sched = sorted(self.schedule)
         if not sched or sched[0][0] != 0 or any(k not in (0, 1, 2) for _, k in sched):
-            raise ValueError(f"schedule={self.schedule!r}: expected ((0, mode), ...) with "
-                             "modes in {0, 1, 2}")
+            raise ValueError(
+                f"schedule={self.schedule!r}: expected ((0, mode), ...) with modes in {{0, 1, 2}}"
+            )
         tau = np.empty(self.n_cycles - 1, dtype=np.int64)
         for (start, k), nxt in zip(sched, [s for s, _ in sched[1:]] + [self.n_cycles]):
             tau[start:nxt] = k
@@ -103,12 +104,15 @@ def sample_trial(spec: SyntheticTrialSpec) -> tuple[dict[str, Array], dict[str, 
         raise ValueError(f"n_cycles={spec.n_cycles}: need at least n_initial + 2")
     rng = np.random.default_rng(np.random.SeedSequence([spec.seed, 0x5CA1]))
     tau = spec.modes()
-    A = np.vstack([np.eye(spec.m)] * (spec.n_g // spec.m + 1))[:spec.n_g] * 0.8
+    A = np.vstack([np.eye(spec.m)] * (spec.n_g // spec.m + 1))[: spec.n_g] * 0.8
     A = A + 0.15 * rng.normal(size=(spec.n_g, spec.m))
     J = spec.coupling_scale * rng.normal(size=(spec.n_p, spec.n_g))
-    params = ScmParameters(torch.as_tensor(A), torch.eye(spec.n_g, dtype=torch.float64)
-                           * spec.proxy_noise_mm**2, spec.lambda_b,
-                           torch.eye(spec.n_p, dtype=torch.float64) * spec.target_noise_mm**2)
+    params = ScmParameters(
+        torch.as_tensor(A),
+        torch.eye(spec.n_g, dtype=torch.float64) * spec.proxy_noise_mm**2,
+        spec.lambda_b,
+        torch.eye(spec.n_p, dtype=torch.float64) * spec.target_noise_mm**2,
+    )
     u, kind = _commands(spec, rng)
     obs = sample_observations(params, u[:-1], J, np.zeros_like(J), seed=rng, mode=tau)
     g = np.vstack([np.zeros(spec.n_g), np.cumsum(obs.dg, axis=0)]) + 50.0
@@ -118,29 +122,47 @@ def sample_trial(spec: SyntheticTrialSpec) -> tuple[dict[str, Array], dict[str, 
     p_d = p[0] + 10.0
     true_mode = np.concatenate([[tau[0]], tau])
     cols = {
-        "t": 0.1 * np.arange(spec.n_cycles), "g": g, "p": p, "u": u, "kind": kind,
-        "belief": belief, "entropy": ent, "error": np.linalg.norm(p - p_d, axis=1),
-        "backend": np.full(spec.n_cycles, -1), "score": np.full(spec.n_cycles, np.nan),
-        "true_mode": true_mode, "engaged": true_mode == 2, "dtr": np.zeros(spec.n_cycles),
+        "t": 0.1 * np.arange(spec.n_cycles),
+        "g": g,
+        "p": p,
+        "u": u,
+        "kind": kind,
+        "belief": belief,
+        "entropy": ent,
+        "error": np.linalg.norm(p - p_d, axis=1),
+        "backend": np.full(spec.n_cycles, -1),
+        "score": np.full(spec.n_cycles, np.nan),
+        "true_mode": true_mode,
+        "engaged": true_mode == 2,
+        "dtr": np.zeros(spec.n_cycles),
     }
     switches = [int(s) for s, _ in sorted(spec.schedule)[1:]]
     summary = {
-        "scenario": "synthetic-scm", "seed": spec.seed, "controller": "synthetic",
+        "scenario": "synthetic-scm",
+        "seed": spec.seed,
+        "controller": "synthetic",
         "true_mode": ("decoupled", "coupled", "blocked")[int(tau[-1])],
         "cycles": spec.n_cycles,
-        "truth": {"lambda_b": spec.lambda_b, "target_noise_mm": spec.target_noise_mm,
-                  "switch_cycles": switches, "A_n": A.tolist(), "J": J.tolist(),
-                  "switch_rate": len(switches) / (spec.n_cycles - 2)},
+        "truth": {
+            "lambda_b": spec.lambda_b,
+            "target_noise_mm": spec.target_noise_mm,
+            "switch_cycles": switches,
+            "A_n": A.tolist(),
+            "J": J.tolist(),
+            "switch_rate": len(switches) / (spec.n_cycles - 2),
+        },
         "spec": {k: v for k, v in asdict(spec).items()},
-        "config": {"n_initial_probes": spec.n_initial, "lambda_b": spec.filter_lambda_b,
-                   "target_noise_mm": spec.filter_noise_mm,
-                   "transition_epsilon": spec.filter_epsilon},
+        "config": {
+            "n_initial_probes": spec.n_initial,
+            "lambda_b": spec.filter_lambda_b,
+            "target_noise_mm": spec.filter_noise_mm,
+            "transition_epsilon": spec.filter_epsilon,
+        },
     }
     return cols, summary
 
 
-def _online_filter(spec: SyntheticTrialSpec, u: Array, dg: Array, dp: Array,
-                   J: Array) -> Array:
+def _online_filter(spec: SyntheticTrialSpec, u: Array, dg: Array, dp: Array, J: Array) -> Array:
     """The logged ``belief`` column: eq. (bayes) run as the controller runs it."""
     n0 = spec.n_initial
     belief = ModeBelief(None, transition_epsilon=spec.filter_epsilon)
@@ -149,7 +171,7 @@ def _online_filter(spec: SyntheticTrialSpec, u: Array, dg: Array, dp: Array,
     var_J = np.full_like(J, 0.01)
     out = np.full((spec.n_cycles, 3), 1.0 / 3.0)
     for row in range(1, spec.n_cycles):
-        t = row - 1                          # response digested at this row
+        t = row - 1  # response digested at this row
         if row == n0:
             for k in range(n0):
                 belief.update(u[k], dg[k], dp[k], J, var_J)

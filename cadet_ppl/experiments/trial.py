@@ -41,17 +41,35 @@ class TrialSpec:
     record_scene: bool = False
     """Log every node position each cycle (for the viewer's replay)."""
 
+    plant_wrapper: str = ""
+    """Optional "module:function" applied as ``plant = fn(plant, spec)`` (e.g. the
+    GP-contamination experiment's observation corruption); empty for none."""
+
     def key(self) -> str:
-        return f"{self.controller}-{self.scenario}-{self.mode}-{self.seed}"
+        """A file-name-safe identity: the same key means the same trial."""
+        base = f"{self.controller}-{self.scenario}-{self.mode}-{self.seed}"
+        extra = sorted(self.scenario_overrides.items())
+        if extra or self.plant_wrapper:
+            import hashlib
+
+            digest = hashlib.sha1(repr((extra, self.plant_wrapper)).encode()).hexdigest()[:8]
+            base += f"-{digest}"
+        return base
 
 
 def make_plant(spec: TrialSpec) -> Any:
     """The sim2d env for a spec (import deferred: sim2d is only needed here)."""
+    import importlib
+
     import sim2d
 
-    return sim2d.make_env(
+    plant = sim2d.make_env(
         scenario=spec.scenario, mode=spec.mode, seed=spec.seed, **spec.scenario_overrides
     )
+    if spec.plant_wrapper:
+        mod, _, fn = spec.plant_wrapper.partition(":")
+        plant = getattr(importlib.import_module(mod), fn)(plant, spec)
+    return plant
 
 
 def make_controller(spec: TrialSpec, plant: Any, obs: Any) -> Any:

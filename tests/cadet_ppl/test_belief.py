@@ -31,10 +31,15 @@ def make_case(seed: int, n_g: int = 6, n_p: int = 4, m: int = 2, diagonal_R: boo
     return rng, proxy, R, mu_J, var_J
 
 
-@pytest.mark.parametrize("seed,dims,diag,eps", [(0, (6, 4, 2), True, 0.0),
-                                                (1, (12, 12, 2), True, 0.05),
-                                                (2, (9, 5, 3), False, 0.0),
-                                                (3, (18, 18, 3), False, 0.1)])
+@pytest.mark.parametrize(
+    "seed,dims,diag,eps",
+    [
+        (0, (6, 4, 2), True, 0.0),
+        (1, (12, 12, 2), True, 0.05),
+        (2, (9, 5, 3), False, 0.0),
+        (3, (18, 18, 3), False, 0.1),
+    ],
+)
 def test_compiled_and_pyro_backends_agree(seed, dims, diag, eps):
     n_g, n_p, m = dims
     rng, proxy, R, mu_J, var_J = make_case(seed, n_g, n_p, m, diag)
@@ -45,9 +50,12 @@ def test_compiled_and_pyro_backends_agree(seed, dims, diag, eps):
     u = 5 * rng.normal(size=(8, m))
     modes = rng.integers(0, 3, size=8)
     obs = scm.sample_observations(params, u, mu_J, var_J, seed=seed, mode=modes)
-    np.testing.assert_allclose(a.replay(u[:4], obs.dg[:4], obs.dp[:4], mu_J, var_J),
-                               b.replay(u[:4], obs.dg[:4], obs.dp[:4], mu_J, var_J),
-                               rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(
+        a.replay(u[:4], obs.dg[:4], obs.dp[:4], mu_J, var_J),
+        b.replay(u[:4], obs.dg[:4], obs.dp[:4], mu_J, var_J),
+        rtol=1e-12,
+        atol=1e-9,
+    )
     for k in range(4, 8):
         la = a.update(u[k], obs.dg[k], obs.dp[k], mu_J, var_J)
         lb = b.update(u[k], obs.dg[k], obs.dp[k], mu_J, var_J)
@@ -68,8 +76,11 @@ def test_update_is_bayes_rule_and_matches_enumerated_posterior():
     ll = bel.update(u, obs.dg, obs.dp, mu_J, var_J)
     w = prior * np.exp(ll - ll.max())
     np.testing.assert_allclose(bel.probs, w / w.sum(), atol=1e-14)
-    np.testing.assert_allclose(bel.probs, scm.mode_posterior(params, u, obs.dg, obs.dp, mu_J,
-                                                             var_J, belief=prior), atol=1e-12)
+    np.testing.assert_allclose(
+        bel.probs,
+        scm.mode_posterior(params, u, obs.dg, obs.dp, mu_J, var_J, belief=prior),
+        atol=1e-12,
+    )
     assert bel.n_updates == 1
 
 
@@ -79,14 +90,14 @@ def test_replay_equals_sequential_updates_with_per_step_jacobian():
     params = scm.ScmParameters.from_proxy(proxy, R)
     u = 5 * rng.normal(size=(10, 2))
     mus = mu_J + 0.1 * rng.normal(size=(10,) + mu_J.shape)
-    obs = scm.sample_observations(params, u, mus, np.broadcast_to(var_J, mus.shape), seed=2,
-                                  mode=1)
+    obs = scm.sample_observations(params, u, mus, np.broadcast_to(var_J, mus.shape), seed=2, mode=1)
     a, b = ModeBelief(lik, transition_epsilon=0.02), ModeBelief(lik, transition_epsilon=0.02)
     a.update(u[0], obs.dg[0], obs.dp[0], mus[0], var_J)  # replay resets to the prior
     lls = a.replay(u, obs.dg, obs.dp, mus, np.broadcast_to(var_J, mus.shape))
     for k in range(10):
-        np.testing.assert_allclose(b.update(u[k], obs.dg[k], obs.dp[k], mus[k], var_J), lls[k],
-                                   rtol=1e-12, atol=1e-9)
+        np.testing.assert_allclose(
+            b.update(u[k], obs.dg[k], obs.dp[k], mus[k], var_J), lls[k], rtol=1e-12, atol=1e-9
+        )
     np.testing.assert_allclose(a.log_probs, b.log_probs, atol=1e-9)
     assert a.map_mode() == 1 and a.n_updates == 10
 
@@ -150,17 +161,25 @@ finite = st.floats(allow_nan=False, allow_infinity=False, width=64)
 
 
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(cov_exp=st.integers(-12, 6), noise_exp=st.integers(-12, 6),
-       scale_exp=st.integers(-300, 300), seed=st.integers(0, 2**16),
-       eps=st.sampled_from([0.0, 1e-3, 0.2]), floor=st.sampled_from([0.0, 1e-12]),
-       raw_ll=st.lists(st.one_of(finite, st.sampled_from([math.inf, -math.inf, math.nan])),
-                       min_size=3, max_size=3))
-def test_belief_stays_a_finite_probability_vector(cov_exp, noise_exp, scale_exp, seed, eps,
-                                                  floor, raw_ll):
+@given(
+    cov_exp=st.integers(-12, 6),
+    noise_exp=st.integers(-12, 6),
+    scale_exp=st.integers(-300, 300),
+    seed=st.integers(0, 2**16),
+    eps=st.sampled_from([0.0, 1e-3, 0.2]),
+    floor=st.sampled_from([0.0, 1e-12]),
+    raw_ll=st.lists(
+        st.one_of(finite, st.sampled_from([math.inf, -math.inf, math.nan])), min_size=3, max_size=3
+    ),
+)
+def test_belief_stays_a_finite_probability_vector(
+    cov_exp, noise_exp, scale_exp, seed, eps, floor, raw_ll
+):
     rng = np.random.default_rng(seed)
     n_g, n_p, m = 4, 3, 2
-    proxy = ProxyResponse(rng.normal(size=(n_g, m)) * 10.0 ** rng.integers(-3, 3),
-                          10.0**cov_exp * np.eye(n_g), 0.4)
+    proxy = ProxyResponse(
+        rng.normal(size=(n_g, m)) * 10.0 ** rng.integers(-3, 3), 10.0**cov_exp * np.eye(n_g), 0.4
+    )
     lik = CompiledLikelihood(proxy, 10.0**noise_exp * np.eye(n_p))
     bel = ModeBelief(lik, transition_epsilon=eps, prob_floor=floor)
     s = 10.0**scale_exp

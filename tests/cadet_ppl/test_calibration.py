@@ -21,8 +21,13 @@ TRUE_LAMBDA_B, TRUE_NOISE = 0.3, 0.5
 @pytest.fixture(scope="module")
 def blocked_log(tmp_path_factory):
     """Coupled, then Blocked for 30 cycles: λ_b and σ_R are identified."""
-    spec = SyntheticTrialSpec(n_cycles=56, schedule=((0, 1), (25, 2)), lambda_b=TRUE_LAMBDA_B,
-                              target_noise_mm=TRUE_NOISE, seed=11)
+    spec = SyntheticTrialSpec(
+        n_cycles=56,
+        schedule=((0, 1), (25, 2)),
+        lambda_b=TRUE_LAMBDA_B,
+        target_noise_mm=TRUE_NOISE,
+        seed=11,
+    )
     return write_trial(tmp_path_factory.mktemp("blocked"), spec)
 
 
@@ -39,13 +44,16 @@ def _empty_guide() -> None:
 def test_forward_factor_equals_pyro_markov_enumeration(tiny_log):
     """-ELBO at fixed globals: TraceEnum over every τ_t == the torch forward recursion."""
     trials = [responses_from_log(tiny_log)] * 2
-    values = {"lambda_b": torch.tensor(0.35, dtype=torch.float64),
-              "target_noise_mm": torch.tensor(0.4, dtype=torch.float64),
-              "switch_prob": torch.tensor(0.07, dtype=torch.float64)}
+    values = {
+        "lambda_b": torch.tensor(0.35, dtype=torch.float64),
+        "target_noise_mm": torch.tensor(0.4, dtype=torch.float64),
+        "switch_prob": torch.tensor(0.07, dtype=torch.float64),
+    }
 
     def model(enumeration):
         return poutine.condition(cal.calibration_model, data=values)(
-            trials, enumeration=enumeration)
+            trials, enumeration=enumeration
+        )
 
     enum = TraceEnum_ELBO(max_plate_nesting=0).loss(lambda: model("pyro"), _empty_guide)
     fwd = Trace_ELBO().loss(lambda: model("forward"), _empty_guide)
@@ -70,8 +78,7 @@ def test_map_guide_and_tiny_nuts_agree_roughly(blocked_log):
     mp = cal.calibrate_svi(trials, steps=100, guide="delta")
     assert mp["lambda_b"].lo == mp["lambda_b"].hi
     init = {k: mp[k].mean for k in cal.PARAMS}
-    nuts = cal.calibrate_nuts(trials, num_samples=10, warmup_steps=10, init=init,
-                              max_tree_depth=4)
+    nuts = cal.calibrate_nuts(trials, num_samples=10, warmup_steps=10, init=init, max_tree_depth=4)
     assert abs(nuts["lambda_b"].mean - TRUE_LAMBDA_B) < 0.08
     assert abs(mp["lambda_b"].mean - TRUE_LAMBDA_B) < 0.05
     assert nuts.samples["lambda_b"].shape == (10,)
@@ -81,8 +88,9 @@ def test_map_guide_and_tiny_nuts_agree_roughly(blocked_log):
 def test_nuts_interval_contains_truth_and_matches_svi(blocked_log):
     trials = [responses_from_log(blocked_log)]
     svi = cal.calibrate_svi(trials, steps=300)
-    nuts = cal.calibrate_nuts(trials, num_samples=200, warmup_steps=200,
-                              init={k: svi[k].mean for k in cal.PARAMS})
+    nuts = cal.calibrate_nuts(
+        trials, num_samples=200, warmup_steps=200, init={k: svi[k].mean for k in cal.PARAMS}
+    )
     assert nuts["lambda_b"].contains(TRUE_LAMBDA_B)
     assert abs(nuts["lambda_b"].mean - svi["lambda_b"].mean) < 0.02
 
@@ -91,7 +99,7 @@ def test_no_blocked_evidence_leaves_lambda_b_at_its_prior(tmp_path):
     d = write_trial(tmp_path / "c", SyntheticTrialSpec(n_cycles=30, schedule=((0, 1),), seed=5))
     res = cal.calibrate_svi([responses_from_log(d)], steps=80)
     assert res.expected_blocked_cycles < 3
-    assert abs(res["lambda_b"].mean - 0.5) < 0.1          # Beta(2, 2) prior mean
+    assert abs(res["lambda_b"].mean - 0.5) < 0.1  # Beta(2, 2) prior mean
     assert "prior-dominated" in cal.format_report([res])
 
 
@@ -113,13 +121,16 @@ def test_bad_input_raises_and_writes_nothing(tmp_path, blocked_log, case):
         bad.mkdir()
     elif case == "short":
         write_trial(bad, SyntheticTrialSpec(n_cycles=12, schedule=((0, 1),)))
-        log = load_trial(bad)          # trimmed below N_0 + 2 cycles
+        log = load_trial(bad)  # trimmed below N_0 + 2 cycles
         rec = TrialRecorder()
         for i in range(11):
             rec.append(**{k: v[i] for k, v in log.columns.items()})
         rec.write(bad, log.summary)
-    match = {"missing": "no such trial directory", "empty": "not a trial directory",
-             "short": "too few cycles"}[case]
+    match = {
+        "missing": "no such trial directory",
+        "empty": "not a trial directory",
+        "short": "too few cycles",
+    }[case]
     with pytest.raises(ValueError, match=match):
         cal.main([str(blocked_log), str(bad), "--steps", "2", "--out", str(out)])
     assert not out.exists() and not list(tmp_path.glob(".o.toml*"))

@@ -17,8 +17,14 @@ from cadet_ppl.jacobian_gp import (
 from cadet_ppl.likelihood import gp_predictive_cov
 
 
-def coupled_trajectory(gp: AdhesionJacobianGP, n: int, rng: np.random.Generator,
-                       J_of_g=None, noise: float = 0.0, g0=None) -> np.ndarray:
+def coupled_trajectory(
+    gp: AdhesionJacobianGP,
+    n: int,
+    rng: np.random.Generator,
+    J_of_g=None,
+    noise: float = 0.0,
+    g0=None,
+) -> np.ndarray:
     """Feed ``n`` pairs Δp = J(g) Δg (+ noise) along a random walk in g; returns the last g."""
     g = rng.normal(scale=5.0, size=gp.n_g) if g0 is None else np.array(g0, dtype=float)
     for _ in range(n):
@@ -39,8 +45,7 @@ def smooth_jacobian(n_p: int, n_g: int, rng: np.random.Generator):
 @pytest.mark.parametrize("n_g,n_p", [(4, 3), (12, 12)])
 def test_numpy_matches_gpytorch_float64(n_g: int, n_p: int) -> None:
     rng = np.random.default_rng(n_g)
-    gp = AdhesionJacobianGP(n_g, n_p, max_train=30, lengthscale=7.0, outputscale=0.3,
-                            noise=0.02)
+    gp = AdhesionJacobianGP(n_g, n_p, max_train=30, lengthscale=7.0, outputscale=0.3, noise=0.02)
     g = coupled_trajectory(gp, 45, rng, smooth_jacobian(n_p, n_g, rng), noise=0.1)
     assert gp.n_train == 30
     for q in (g, g + rng.normal(scale=3.0, size=n_g), g + 100.0):
@@ -81,14 +86,22 @@ def test_default_hyperparameters() -> None:
 
 
 @settings(max_examples=25, deadline=None)
-@given(n_g=st.integers(1, 5), n_p=st.integers(1, 4), n=st.integers(0, 25),
-       seed=st.integers(0, 2**31 - 1), spread=st.sampled_from([1e-3, 1.0, 1e3]))
+@given(
+    n_g=st.integers(1, 5),
+    n_p=st.integers(1, 4),
+    n=st.integers(0, 25),
+    seed=st.integers(0, 2**31 - 1),
+    spread=st.sampled_from([1e-3, 1.0, 1e3]),
+)
 def test_posterior_is_finite_and_variance_below_prior(n_g, n_p, n, seed, spread) -> None:
     rng = np.random.default_rng(seed)
     gp = AdhesionJacobianGP(n_g, n_p, min_pairs=1, max_train=10)
     for _ in range(n):
-        gp.add_pair(spread * rng.normal(size=n_g), spread * rng.normal(size=n_g),
-                    spread * rng.normal(size=n_p))
+        gp.add_pair(
+            spread * rng.normal(size=n_g),
+            spread * rng.normal(size=n_g),
+            spread * rng.normal(size=n_p),
+        )
     mu, var = gp.predict(spread * rng.normal(size=n_g))
     assert np.all(np.isfinite(mu)) and np.all(np.isfinite(var))
     assert np.all(var >= 0.0) and np.all(var <= gp.hyperparameters.outputscale)
@@ -132,8 +145,8 @@ def test_window_uses_only_the_last_pairs() -> None:
         gp.add_pair(np.ones(3), dg, J2 @ dg)
     assert gp.n_window == 4
     _, Y = gp.training_data
-    np.testing.assert_allclose(Y[-1], J2, atol=1e-9)   # the window has forgotten J1
-    assert not np.allclose(Y[-2], J2, atol=1e-3)       # a mixed window before that
+    np.testing.assert_allclose(Y[-1], J2, atol=1e-9)  # the window has forgotten J1
+    assert not np.allclose(Y[-2], J2, atol=1e-3)  # a mixed window before that
 
 
 def test_min_pairs_and_static_window() -> None:
@@ -225,14 +238,24 @@ def test_fit_hyperparameters_keeps_backends_in_agreement() -> None:
 
 
 # ------------------------------------------------------------ bad input
-@pytest.mark.parametrize("kw,name", [
-    ({"lengthscale": 0.0}, "lengthscale"), ({"lengthscale": -1.0}, "lengthscale"),
-    ({"lengthscale": float("nan")}, "lengthscale"), ({"outputscale": 0.0}, "outputscale"),
-    ({"outputscale": float("inf")}, "outputscale"), ({"noise": -1e-3}, "noise"),
-    ({"noise": 0.0}, "noise"), ({"window": 0}, "window"), ({"max_train": 0}, "max_train"),
-    ({"min_pairs": 11}, "min_pairs"), ({"backend": "jax"}, "backend"),
-    ({"eviction": "lru"}, "eviction"), ({"pinv_rcond": 1.0}, "pinv_rcond"),
-])
+@pytest.mark.parametrize(
+    "kw,name",
+    [
+        ({"lengthscale": 0.0}, "lengthscale"),
+        ({"lengthscale": -1.0}, "lengthscale"),
+        ({"lengthscale": float("nan")}, "lengthscale"),
+        ({"outputscale": 0.0}, "outputscale"),
+        ({"outputscale": float("inf")}, "outputscale"),
+        ({"noise": -1e-3}, "noise"),
+        ({"noise": 0.0}, "noise"),
+        ({"window": 0}, "window"),
+        ({"max_train": 0}, "max_train"),
+        ({"min_pairs": 11}, "min_pairs"),
+        ({"backend": "jax"}, "backend"),
+        ({"eviction": "lru"}, "eviction"),
+        ({"pinv_rcond": 1.0}, "pinv_rcond"),
+    ],
+)
 def test_bad_constructor_arguments(kw: dict, name: str) -> None:
     with pytest.raises(ValueError, match=name):
         AdhesionJacobianGP(3, 2, **kw)
@@ -272,9 +295,15 @@ def test_bad_pairs_and_queries() -> None:
         GPHyperparameters(-2.0)
 
 
-@pytest.mark.parametrize("kw,name", [({"beta": 1.0}, "beta"), ({"beta": 0.0}, "beta"),
-                                     ({"beta": float("nan")}, "beta"),
-                                     ({"n_required": 0}, "n_required")])
+@pytest.mark.parametrize(
+    "kw,name",
+    [
+        ({"beta": 1.0}, "beta"),
+        ({"beta": 0.0}, "beta"),
+        ({"beta": float("nan")}, "beta"),
+        ({"n_required": 0}, "n_required"),
+    ],
+)
 def test_bad_gate_arguments(kw: dict, name: str) -> None:
     with pytest.raises(ValueError, match=name):
         CoupledGate(**kw)

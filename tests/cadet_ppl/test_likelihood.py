@@ -44,9 +44,12 @@ def test_log_likelihoods_match_scipy(diagonal_R):
         u = 3 * rng.normal(size=3)
         dg = proxy.A_n @ u * rng.uniform(0.3, 1.2) + rng.normal(size=7)
         dp = rng.normal(size=5)
-        np.testing.assert_allclose(lik.log_likelihoods(u, dg, dp, mu_J, var_J),
-                                   scipy_ll(proxy, R, mu_J, var_J, u, dg, dp),
-                                   rtol=1e-12, atol=1e-10)
+        np.testing.assert_allclose(
+            lik.log_likelihoods(u, dg, dp, mu_J, var_J),
+            scipy_ll(proxy, R, mu_J, var_J, u, dg, dp),
+            rtol=1e-12,
+            atol=1e-10,
+        )
 
 
 @pytest.mark.parametrize("per_step", [False, True])
@@ -58,8 +61,14 @@ def test_batch_equals_single_calls(per_step):
     mus = np.stack([mu_J * (1 + 0.1 * k) for k in range(N)]) if per_step else mu_J
     vs = np.stack([var_J * (1 + k) for k in range(N)]) if per_step else var_J
     batch = lik.log_likelihoods_batch(u, dg, dp, mus, vs)
-    single = np.array([lik.log_likelihoods(u[k], dg[k], dp[k], mus[k] if per_step else mu_J,
-                                           vs[k] if per_step else var_J) for k in range(N)])
+    single = np.array(
+        [
+            lik.log_likelihoods(
+                u[k], dg[k], dp[k], mus[k] if per_step else mu_J, vs[k] if per_step else var_J
+            )
+            for k in range(N)
+        ]
+    )
     np.testing.assert_allclose(batch, single, rtol=1e-12, atol=1e-10)
 
 
@@ -81,13 +90,13 @@ def test_predictive_moments_match_scm_samples():
     means, covs = lik.predictive_moments(u, mu_J, var_J)
     assert means.shape == (3, 12) and covs.shape == (3, 12, 12)
     for k in range(3):
-        obs = scm.sample_observations(params, np.tile(u, (20_000, 1)), mu_J, var_J, seed=k,
-                                      mode=k)
+        obs = scm.sample_observations(params, np.tile(u, (20_000, 1)), mu_J, var_J, seed=k, mode=k)
         Y = np.concatenate([obs.dg, obs.dp], axis=1)
         scale = np.sqrt(np.diag(covs[k]))
         assert np.all(np.abs(Y.mean(0) - means[k]) < 5 * scale / np.sqrt(len(Y)))
-        np.testing.assert_allclose(np.cov(Y.T) / np.outer(scale, scale),
-                                   covs[k] / np.outer(scale, scale), atol=0.05)
+        np.testing.assert_allclose(
+            np.cov(Y.T) / np.outer(scale, scale), covs[k] / np.outer(scale, scale), atol=0.05
+        )
 
 
 def test_bad_noise_covariance():

@@ -20,7 +20,8 @@ def test_shape_error_is_mean_point_distance():
     batch = metrics.shape_error(np.stack([p, pd]), pd)
     np.testing.assert_allclose(batch, [2.0, 0.0])
     assert metrics.shape_error(p, pd, dim=3) == pytest.approx(
-        (np.linalg.norm([0, -1, 3]) + np.linalg.norm([4, 0, 0])) / 2)
+        (np.linalg.norm([0, -1, 3]) + np.linalg.norm([4, 0, 0])) / 2
+    )
 
 
 def test_dtr_formula():
@@ -59,8 +60,9 @@ def test_settlement_counter_needs_ns_consecutive_cycles():
 def make_proxy(seed: int, n_g: int = 6, m: int = 2, lambda_b: float = 0.4):
     rng = np.random.default_rng(seed)
     X = rng.normal(size=(n_g, n_g))
-    return rng, ProxyResponse(rng.normal(size=(n_g, m)), X @ X.T / n_g + 0.3 * np.eye(n_g),
-                              lambda_b)
+    return rng, ProxyResponse(
+        rng.normal(size=(n_g, m)), X @ X.T / n_g + 0.3 * np.eye(n_g), lambda_b
+    )
 
 
 @pytest.mark.parametrize("lambda_b", [0.2, 0.4, 0.9])
@@ -90,8 +92,7 @@ def test_proposition1_kl_vanishes_as_u_goes_to_zero():
         u = u0 * 10.0**-k
         means, covs = lik.predictive_moments(u, mu_J, var_J)
         kls.append(metrics.gaussian_kl(means[0], covs[0], means[2], covs[2]))
-        assert kls[-1] == pytest.approx(metrics.kl_decoupled_blocked(proxy, u), rel=1e-8,
-                                        abs=1e-15)
+        assert kls[-1] == pytest.approx(metrics.kl_decoupled_blocked(proxy, u), rel=1e-8, abs=1e-15)
     assert all(b < a for a, b in zip(kls, kls[1:]))
     assert kls[-1] < 1e-12 * kls[0] * 100  # quadratic in ‖u‖: 1e-14 of the start
     assert metrics.kl_decoupled_blocked(proxy, np.zeros(2)) == 0.0

@@ -23,8 +23,14 @@ from cadet_ppl.probing import (
 from cadet_ppl.proxy_response import ProxyResponse
 
 
-def random_likelihood(n_g: int, n_p: int, m: int, rng: np.random.Generator,
-                      full_R: bool = False, lambda_b: float = 0.4) -> CompiledLikelihood:
+def random_likelihood(
+    n_g: int,
+    n_p: int,
+    m: int,
+    rng: np.random.Generator,
+    full_R: bool = False,
+    lambda_b: float = 0.4,
+) -> CompiledLikelihood:
     A = rng.normal(scale=0.6, size=(n_g, m))
     Q = rng.normal(size=(n_g, n_g))
     S = 0.2 * Q @ Q.T / n_g + 0.05 * np.eye(n_g)
@@ -47,8 +53,9 @@ B = np.array([0.3, 0.3, 0.4])
 @pytest.fixture(scope="module")
 def exact_case():
     """n_g = n_p = 1, m = 2: I(τ; 𝒴) by Gauss–Hermite quadrature (converged to ~1e-8)."""
-    lik = CompiledLikelihood(ProxyResponse(np.array([[0.3, 0.08]]), np.array([[0.5]]), 0.4),
-                             np.array([[0.2]]))
+    lik = CompiledLikelihood(
+        ProxyResponse(np.array([[0.3, 0.08]]), np.array([[0.5]]), 0.4), np.array([[0.2]])
+    )
     mu, var = np.array([[0.5]]), np.array([[0.02]])
     t = np.linspace(0.0, np.pi, 7, endpoint=False)
     U = 5.0 * np.stack([np.cos(t), np.sin(t)], axis=1)
@@ -83,8 +90,9 @@ def test_mi_default_draws_rank_like_the_truth(exact_case) -> None:
 
 def test_bruteforce_sampling_agrees_with_quadrature(exact_case) -> None:
     lik, mu, var, U, exact = exact_case
-    est = mutual_information_bruteforce(lik, B, U[0], mu, var, method="sample",
-                                        n_samples=4000, rng=np.random.default_rng(2))
+    est = mutual_information_bruteforce(
+        lik, B, U[0], mu, var, method="sample", n_samples=4000, rng=np.random.default_rng(2)
+    )
     assert abs(est - exact[0]) < 0.05
 
 
@@ -99,8 +107,7 @@ def test_eig_equals_moment_matching_of_predictive_moments(full_R: bool) -> None:
     for u in U:
         means, covs = lik.predictive_moments(u, mu, var)
         mbar = B @ means
-        Sbar = sum(B[k] * (covs[k] + np.outer(means[k] - mbar, means[k] - mbar))
-                   for k in range(3))
+        Sbar = sum(B[k] * (covs[k] + np.outer(means[k] - mbar, means[k] - mbar)) for k in range(3))
         ref.append(0.5 * np.linalg.slogdet(2 * np.pi * np.e * Sbar)[1])
     np.testing.assert_allclose(moment_matched_entropy(lik, B, U, mu, var), ref, atol=1e-9)
 
@@ -148,10 +155,15 @@ def test_mi_of_a_certain_belief_is_zero() -> None:
 
 # ------------------------------------------------------------- properties
 @settings(max_examples=30, deadline=None)
-@given(n_g=st.integers(1, 4), n_p=st.integers(1, 4), m=st.integers(2, 4),
-       seed=st.integers(0, 2**31 - 1),
-       b=st.lists(st.floats(0.0, 1.0), min_size=3, max_size=3).filter(lambda v: sum(v) > 1e-3),
-       scale=st.sampled_from([1e-3, 1.0, 30.0]), full_R=st.booleans())
+@given(
+    n_g=st.integers(1, 4),
+    n_p=st.integers(1, 4),
+    m=st.integers(2, 4),
+    seed=st.integers(0, 2**31 - 1),
+    b=st.lists(st.floats(0.0, 1.0), min_size=3, max_size=3).filter(lambda v: sum(v) > 1e-3),
+    scale=st.sampled_from([1e-3, 1.0, 30.0]),
+    full_R=st.booleans(),
+)
 def test_mi_is_between_zero_and_belief_entropy(n_g, n_p, m, seed, b, scale, full_R) -> None:
     rng = np.random.default_rng(seed)
     lik = random_likelihood(n_g, n_p, m, rng, full_R=full_R)
@@ -165,8 +177,13 @@ def test_mi_is_between_zero_and_belief_entropy(n_g, n_p, m, seed, b, scale, full
 
 
 @settings(max_examples=40, deadline=None)
-@given(m=st.integers(2, 5), n=st.integers(1, 16), seed=st.integers(0, 2**31 - 1),
-       tilt=st.floats(0.0, 45.0), no_task=st.booleans())
+@given(
+    m=st.integers(2, 5),
+    n=st.integers(1, 16),
+    seed=st.integers(0, 2**31 - 1),
+    tilt=st.floats(0.0, 45.0),
+    no_task=st.booleans(),
+)
 def test_candidates_have_probe_norm_and_are_nearly_orthogonal(m, n, seed, tilt, no_task) -> None:
     rng = np.random.default_rng(seed)
     d = None if no_task else rng.normal(size=m)
@@ -186,7 +203,7 @@ def test_two_dimensional_candidates_cover_both_perpendiculars() -> None:
     C = candidate_directions(2, 12, d, rng, max_tilt_deg=0.0)
     np.testing.assert_allclose(np.abs(C[:, 1]), 1.0)
     assert set(np.sign(C[:, 1])) == {-1.0, 1.0}
-    U = candidate_directions(2, 2000, None, rng)     # no task direction: uniform on S¹
+    U = candidate_directions(2, 2000, None, rng)  # no task direction: uniform on S¹
     angles = np.arctan2(U[:, 1], U[:, 0])
     hist, _ = np.histogram(angles, bins=8, range=(-np.pi, np.pi))
     assert hist.min() > 180
@@ -213,7 +230,8 @@ def test_select_returns_a_consistent_choice(policy: str) -> None:
         assert 0.0 <= ch.score <= belief_entropy(B)
     # the same seed gives the same choice, bit for bit
     again = Prober(lik, policy=policy, rng=np.random.default_rng(8)).select(
-        B, mu, var, np.array([1.0, 1.0]))
+        B, mu, var, np.array([1.0, 1.0])
+    )
     np.testing.assert_array_equal(again.u, ch.u)
 
 
@@ -222,19 +240,21 @@ def test_random_policy_is_uniform_over_candidates() -> None:
     lik = random_likelihood(2, 2, 2, rng)
     mu, var = gp_moments(2, 2, rng)
     prober = Prober(lik, policy="random", n_candidates=4, rng=rng)
-    counts = np.bincount([prober.select(B, mu, var, None).index for _ in range(800)],
-                         minlength=4)
+    counts = np.bincount([prober.select(B, mu, var, None).index for _ in range(800)], minlength=4)
     assert counts.min() > 150
 
 
 def test_eig_and_mi_prefer_the_discriminative_direction() -> None:
     """Only u along e_1 moves the proxy: both policies pick it among ±e_1, ±e_2."""
-    lik = CompiledLikelihood(ProxyResponse(np.array([[1.0, 0.0], [0.0, 0.0]]),
-                                           0.1 * np.eye(2), 0.4), 0.1 * np.eye(1))
+    lik = CompiledLikelihood(
+        ProxyResponse(np.array([[1.0, 0.0], [0.0, 0.0]]), 0.1 * np.eye(2), 0.4), 0.1 * np.eye(1)
+    )
     mu, var = np.zeros((1, 2)), np.full((1, 2), 0.01)
     U = 5.0 * np.array([[0.0, 1.0], [1.0, 0.0], [0.0, -1.0]])
-    for scores in (moment_matched_entropy(lik, B, U, mu, var),
-                   mutual_information(lik, B, U, mu, var, rng=np.random.default_rng(0))):
+    for scores in (
+        moment_matched_entropy(lik, B, U, mu, var),
+        mutual_information(lik, B, U, mu, var, rng=np.random.default_rng(0)),
+    ):
         assert np.argmax(scores) == 1
 
 
@@ -247,8 +267,15 @@ def small():
     return lik, mu, var
 
 
-@pytest.mark.parametrize("b", [np.array([0.5, 0.5]), np.array([0.5, 0.6, -0.1]),
-                               np.array([0.2, 0.2, 0.2]), np.array([np.nan, 0.5, 0.5])])
+@pytest.mark.parametrize(
+    "b",
+    [
+        np.array([0.5, 0.5]),
+        np.array([0.5, 0.6, -0.1]),
+        np.array([0.2, 0.2, 0.2]),
+        np.array([np.nan, 0.5, 0.5]),
+    ],
+)
 def test_bad_belief(small, b) -> None:
     lik, mu, var = small
     prober = Prober(lik, rng=np.random.default_rng(0))
@@ -276,22 +303,36 @@ def test_bad_gp_moments_and_task_direction(small) -> None:
     with pytest.raises(ValueError, match=r"U: expected finite probes of shape \(N_c, m=2\)"):
         moment_matched_entropy(lik, B, np.ones((4, 3)), mu, var)
     with pytest.raises(ValueError, match="n_samples"):
-        mutual_information(lik, B, np.ones((4, 2)), mu, var, n_samples=1,
-                           rng=np.random.default_rng(0))
+        mutual_information(
+            lik, B, np.ones((4, 2)), mu, var, n_samples=1, rng=np.random.default_rng(0)
+        )
     with pytest.raises(ValueError, match="method"):
         mutual_information_bruteforce(lik, B, np.ones(2), mu, var, method="mcmc")
     with pytest.raises(ValueError, match=r"n_g \+ n_p <= 4"):
-        mutual_information_bruteforce(random_likelihood(3, 3, 2, np.random.default_rng(0)), B,
-                                      np.ones(2), np.zeros((3, 3)), np.zeros((3, 3)))
+        mutual_information_bruteforce(
+            random_likelihood(3, 3, 2, np.random.default_rng(0)),
+            B,
+            np.ones(2),
+            np.zeros((3, 3)),
+            np.zeros((3, 3)),
+        )
 
 
-@pytest.mark.parametrize("kw,name", [
-    ({"n_candidates": 0}, "n_candidates"), ({"n_candidates": 2.0}, "n_candidates"),
-    ({"magnitude": 0.0}, "magnitude"), ({"magnitude": -5.0}, "magnitude"),
-    ({"magnitude": float("nan")}, "magnitude"), ({"policy": "greedy"}, "policy"),
-    ({"rng": 0}, "rng"), ({"max_tilt_deg": 91.0}, "max_tilt_deg"),
-    ({"max_tilt_deg": -1.0}, "max_tilt_deg"), ({"n_mc": 1}, "n_mc"),
-])
+@pytest.mark.parametrize(
+    "kw,name",
+    [
+        ({"n_candidates": 0}, "n_candidates"),
+        ({"n_candidates": 2.0}, "n_candidates"),
+        ({"magnitude": 0.0}, "magnitude"),
+        ({"magnitude": -5.0}, "magnitude"),
+        ({"magnitude": float("nan")}, "magnitude"),
+        ({"policy": "greedy"}, "policy"),
+        ({"rng": 0}, "rng"),
+        ({"max_tilt_deg": 91.0}, "max_tilt_deg"),
+        ({"max_tilt_deg": -1.0}, "max_tilt_deg"),
+        ({"n_mc": 1}, "n_mc"),
+    ],
+)
 def test_bad_prober_arguments(small, kw: dict, name: str) -> None:
     lik, _, _ = small
     args = {"rng": np.random.default_rng(0), **kw}

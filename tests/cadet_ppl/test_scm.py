@@ -50,8 +50,9 @@ def test_enumerated_posterior_matches_hand_computation():
     expected = np.exp(w - np.logaddexp.reduce(w))
     assert post.shape == (3,)
     np.testing.assert_allclose(post, expected, rtol=0, atol=1e-12)
-    np.testing.assert_allclose(scm.log_likelihoods(params, u, dg, dp, mu_J, var_J), ll,
-                               rtol=1e-12, atol=1e-10)
+    np.testing.assert_allclose(
+        scm.log_likelihoods(params, u, dg, dp, mu_J, var_J), ll, rtol=1e-12, atol=1e-10
+    )
 
 
 def test_trace_enum_elbo_marginals_agree_with_enumeration():
@@ -60,8 +61,13 @@ def test_trace_enum_elbo_marginals_agree_with_enumeration():
     u = rng.normal(size=(5, 2))
     obs = scm.sample_observations(params, u, mu_J, var_J, seed=3)
     belief = torch.tensor([0.3, 0.3, 0.4], dtype=torch.float64)
-    kw = dict(mu_J=torch.tensor(mu_J), var_J=torch.tensor(var_J), dg=torch.tensor(obs.dg),
-              dp=torch.tensor(obs.dp), belief=belief)
+    kw = dict(
+        mu_J=torch.tensor(mu_J),
+        var_J=torch.tensor(var_J),
+        dg=torch.tensor(obs.dg),
+        dp=torch.tensor(obs.dp),
+        belief=belief,
+    )
     elbo = TraceEnum_ELBO(max_plate_nesting=scm.MAX_PLATE_NESTING)
     marg = elbo.compute_marginals(scm.model, lambda *a, **k: None, params, torch.tensor(u), **kw)
     probs = marg["tau"].probs.detach().numpy().reshape(5, 3)
@@ -101,8 +107,12 @@ def test_do_intervention_equals_design_input():
     du = torch.tensor(rng.normal(size=2))
     u_policy = torch.tensor(rng.normal(size=2))
     obs = scm.sample_observations(params, du.numpy(), mu_J, var_J, seed=1)
-    kw = dict(mu_J=torch.tensor(mu_J), var_J=torch.tensor(var_J), dg=torch.tensor(obs.dg),
-              dp=torch.tensor(obs.dp))
+    kw = dict(
+        mu_J=torch.tensor(mu_J),
+        var_J=torch.tensor(var_J),
+        dg=torch.tensor(obs.dg),
+        dp=torch.tensor(obs.dp),
+    )
     enum = lambda fn: poutine.enum(fn, first_available_dim=-3)  # noqa: E731
     t_do = poutine.trace(enum(scm.intervene(du))).get_trace(params, u_policy, **kw)
     t_in = poutine.trace(enum(scm.model)).get_trace(params, du, **kw)
@@ -130,14 +140,11 @@ def test_sampling_is_deterministic_and_leaves_global_rng_alone():
     g1 = scm.sample_observations(params, u, mu_J, var_J, seed=np.random.default_rng(9))
     g2 = scm.sample_observations(params, u, mu_J, var_J, seed=np.random.default_rng(9))
     np.testing.assert_array_equal(g1.dp, g2.dp)
-    t1 = scm.sample_observations(params, u, mu_J, var_J,
-                                 seed=torch.Generator().manual_seed(3))
-    t2 = scm.sample_observations(params, u, mu_J, var_J,
-                                 seed=torch.Generator().manual_seed(3))
+    t1 = scm.sample_observations(params, u, mu_J, var_J, seed=torch.Generator().manual_seed(3))
+    t2 = scm.sample_observations(params, u, mu_J, var_J, seed=torch.Generator().manual_seed(3))
     np.testing.assert_array_equal(t1.dg, t2.dg)
     pyro.set_rng_seed(0)  # the global seed does not matter either
-    np.testing.assert_array_equal(scm.sample_observations(params, u, mu_J, var_J, seed=42).dg,
-                                  a.dg)
+    np.testing.assert_array_equal(scm.sample_observations(params, u, mu_J, var_J, seed=42).dg, a.dg)
 
 
 @pytest.mark.parametrize("mode", [0, 1, 2])

@@ -21,8 +21,7 @@ from cadet_ppl.trial_log import TrialRecorder, load_trial
 @pytest.fixture(scope="module")
 def switch_log(tmp_path_factory):
     """Coupled -> Decoupled -> Blocked with small task commands (weak per-cycle evidence)."""
-    spec = SyntheticTrialSpec(n_cycles=70, schedule=((0, 1), (25, 0), (45, 2)), task_mm=1.0,
-                              seed=2)
+    spec = SyntheticTrialSpec(n_cycles=70, schedule=((0, 1), (25, 0), (45, 2)), task_mm=1.0, seed=2)
     return write_trial(tmp_path_factory.mktemp("switch"), spec)
 
 
@@ -97,8 +96,9 @@ def test_emissions_match_compiled_likelihood(tiny_log):
     r = hmm.responses_from_log(tiny_log)
     le = hmm.emission_log_likelihoods(r, 0.35, 0.4).numpy()
     cl = CompiledLikelihood(r.proxy.with_lambda_b(0.35), np.eye(r.n_p) * 0.4**2)
-    ref = np.array([cl.log_likelihoods(r.u[t], r.dg[t], r.dp[t], r.mu_J, r.var_J)
-                    for t in range(len(r))])
+    ref = np.array(
+        [cl.log_likelihoods(r.u[t], r.dg[t], r.dp[t], r.mu_J, r.var_J) for t in range(len(r))]
+    )
     np.testing.assert_allclose(le, ref, rtol=0, atol=1e-9)
 
 
@@ -106,8 +106,12 @@ def test_compiled_emissions_match_scm_factors(switch_log):
     r = hmm.responses_from_log(switch_log)
     lam = torch.tensor(0.27, dtype=torch.float64)
     s = torch.tensor(0.45, dtype=torch.float64)
-    np.testing.assert_allclose(hmm.EmissionModel(r)(lam, s).numpy(),
-                               hmm.emission_log_likelihoods(r, lam, s).numpy(), rtol=0, atol=1e-10)
+    np.testing.assert_allclose(
+        hmm.EmissionModel(r)(lam, s).numpy(),
+        hmm.emission_log_likelihoods(r, lam, s).numpy(),
+        rtol=0,
+        atol=1e-10,
+    )
 
 
 def test_forward_backward_matches_pyro_enumeration(tiny_log):
@@ -135,7 +139,7 @@ def test_smoothing_detects_switches_no_later_than_filter(switch_log):
     for c in res.changes:
         assert c.smoothed_cycle is not None and abs(c.smoothed_cycle - c.cycle) <= 1
         assert c.filter_cycle is None or c.lead >= 0
-    assert sum(c.lead or 0 for c in res.changes) > 0     # strictly earlier at least once
+    assert sum(c.lead or 0 for c in res.changes) > 0  # strictly earlier at least once
     d = res.to_dict()
     assert d["accuracy"]["smoothed"] >= d["accuracy"]["online_filter"]
     assert len(d["smoothed"]) == len(res.responses)
@@ -168,8 +172,16 @@ def test_cli_writes_json(tmp_path, tiny_log, capsys):
 def _short_log(path, n):
     rec = TrialRecorder()
     for t in range(n):
-        rec.append(t=0.1 * t, g=np.zeros(4) + t, p=np.zeros(2), u=np.ones(2), kind=0,
-                   belief=np.full(3, 1 / 3), entropy=1.0, error=1.0)
+        rec.append(
+            t=0.1 * t,
+            g=np.zeros(4) + t,
+            p=np.zeros(2),
+            u=np.ones(2),
+            kind=0,
+            belief=np.full(3, 1 / 3),
+            entropy=1.0,
+            error=1.0,
+        )
     return rec.write(path, {})
 
 

@@ -1,0 +1,221 @@
+"""What every baseline controller shares: the cycle protocol, probes, settlement, bounds.
+
+A baseline is a controller with the same interface as
+:class:`~cadet_ppl.controller.CadetController` (``step(obs) -> Command``,
+``settled``, ``probes``) and the same protocol, so that the comparison of
+§VII-G isolates the *model and control law*:
+
+* **Start alike.** The first N_0 cycles (``config.n_initial_probes``) are the
+  same bounded exploratory moves CADeT makes (opposite pairs (d, −d) of
+  magnitude ε_probe, d uniform on the sphere, drawn from the same seeded
+  stream, so the moves are identical to CADeT's for the same trial seed). Each
+  baseline initialises its model from these N_0 responses.
+* **Settlement** (eq. settlement_condition): e_t ≤ ε_p and ‖u_t‖₂ ≤ ε_u for N_s
+  consecutive cycles → hold for the rest of the trial.
+* **Bounds.** A task command is saturated by scaling (direction kept) to the
+  box |u|∞ ≤ u_max, then projected so the grasper stays inside the workspace
+  box |offset + u|∞ ≤ workspace (CADeT's MPC has the same two constraints);
+  a final clip guarantees the box whatever a subclass returns.
+* **No mode inference.** The diagnostics report the belief as Coupled with
+  certainty (b = [0, 1, 0], H = 0): every baseline implicitly assumes that the
+  target follows the robot. The trial runner's rules (identification,
+  quiescence early stop) therefore treat baselines exactly as they treat a
+  CADeT controller whose belief has converged.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from cadet_ppl.config import CadetConfig
+from cadet_ppl.controller import KIND_HOLD, KIND_PROBE, KIND_TASK, Command
+from cadet_ppl.metrics import shape_error
+from cadet_ppl.plant import Observation
+
+Array = NDArray[np.float64]
+Sample = tuple[Array, Array, Array, Array, Array]
+"""One response: (u, Δg, Δp, g before, p before)."""
+
+COUPLED_CERTAIN = np.array([0.0, 1.0, 0.0])
+PINV_RCOND = 1e-3
+"""Relative cut-off of every pseudo-inverse in the baselines' control laws: a
+singular direction below 1e-3·σ_max (no excitation) gets no command."""
+
+
+def saturate(u: Array, u_max: float) -> Array:
+    """Scale ``u`` so that |u|∞ ≤ u_max, keeping its direction."""
+    u = np.asarray(u, dtype=float)
+    peak = float(np.max(np.abs(u))) if u.size else 0.0
+    return u * (u_max / peak) if peak > u_max else u
+
+
+def keep_in_workspace(u: Array, offset: Array, workspace: float) -> Array:
+    """The part of ``u`` that keeps |offset + u|∞ ≤ workspace (per-axis projection)."""
+    offset = np.asarray(offset, dtype=float)
+    return np.clip(offset + u, -workspace, workspace) - offset
+
+
+def least_squares_jacobian(dR: Array, dS: Array, rcond: float = PINV_RCOND) -> Array:
+    """Ĵ = ΔS ΔR⁺ from stacked rows: dR (N, n_r) motions, dS (N, n_s) responses → (n_s, n_r)."""
+    return np.asarray(dS, float).T @ np.linalg.pinv(np.asarray(dR, float).T, rcond=rcond)
+
+
+class BaselineController:
+    """The shared cycle of every baseline; subclasses supply the model and control law.
+
+    Subclasses implement :meth:`initialise` (from the N_0 exploratory samples),
+    :meth:`observe` (one later response) and :meth:`control` (the raw task
+    command before bounds).
+
+    Args:
+        config: CADeT's configuration; baselines read N_0, ε_probe, ε_p, ε_u,
+            N_s, u_max and the workspace from it (the same limits for all).
+        n_g, n_p, m: proxy-feature, target-feature and action dimensions.
+        p_desired: (n_p,) desired target configuration p_d (mm).
+        u_max_mm: the plant's command bound; min(config.u_max_mm, u_max_mm) is used.
+        seed: the trial seed (the exploratory moves are CADeT's for this seed).
+    """
+
+    name = "baseline"
+
+    def __init__(
+        self,
+        config: CadetConfig,
+        *,
+        n_g: int,
+        n_p: int,
+        m: int,
+        p_desired: Array,
+        u_max_mm: float | None = None,
+        seed: int = 0,
+    ) -> None:
+        p_desired = np.asarray(p_desired, dtype=float)
+        if p_desired.shape != (n_p,) or not np.all(np.isfinite(p_desired)):
+            raise ValueError(f"p_desired: expected a finite array of shape ({n_p},)")
+        if m < 1:
+            raise ValueError(f"m={m}: expected an action dimension >= 1")
+        umax = config.u_max_mm if u_max_mm is None else min(config.u_max_mm, float(u_max_mm))
+        if not (umax > 0 and math.isfinite(umax)):
+            raise ValueError(f"u_max_mm={u_max_mm!r}: expected a finite number > 0")
+        self.config = config
+        self.n_g, self.n_p, self.m = int(n_g), int(n_p), int(m)
+        self.p_desired = p_desired
+        self.u_max = float(umax)
+        # the same stream (and so the same exploratory moves) as CadetController
+        self.rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0xCADE7]))
+        self.settled = False
+        self.probes = 0  # no information-guided probes (only the N_0 shared ones)
+        self.initialised = False
+        self.cycle = 0
+        self.n_settle = 0
+        self.samples: list[Sample] = []
+        self._prev: Observation | None = None
+        self._last_u = np.zeros(self.m)
+        self._dir: Array | None = None
+        self._n_explore = 0
+
+    # ------------------------------------------------------------- interface
+    def initialise(self, samples: list[Sample]) -> None:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def observe(self, sample: Sample) -> None:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def control(self, g: Array, p: Array, offset: Array) -> Array:  # pragma: no cover
+        raise NotImplementedError
+
+    def info(self) -> dict[str, Any]:
+        """Extra diagnostics of the model (e.g. the active-set size)."""
+        return {}
+
+    # ------------------------------------------------------------------ step
+    def step(self, obs: Observation) -> Command:
+        """One control cycle: digest the last response, then choose u_t."""
+        g = np.asarray(obs.proxy_features, dtype=float)
+        p = np.asarray(obs.target_features, dtype=float)
+        if g.shape != (self.n_g,) or p.shape != (self.n_p,):
+            raise ValueError(
+                f"observation: expected proxy ({self.n_g},) and target "
+                f"({self.n_p},) features, got {g.shape} and {p.shape}"
+            )
+        self.cycle += 1
+        offset = np.asarray(obs.grasp_offset_mm, dtype=float)
+        if not (np.all(np.isfinite(g)) and np.all(np.isfinite(p))):
+            self._prev, self._last_u = None, np.zeros(self.m)
+            return self._emit(np.zeros(self.m), KIND_HOLD, p, "skipped_nonfinite")
+        if self._prev is not None:
+            self._digest(
+                (
+                    self._last_u.copy(),
+                    g - self._prev.proxy_features,
+                    p - self._prev.target_features,
+                    self._prev.proxy_features,
+                    self._prev.target_features,
+                )
+            )
+        self._prev = Observation(g.copy(), p.copy(), obs.time_s, offset.copy())
+        if self.settled:
+            cmd = self._emit(np.zeros(self.m), KIND_HOLD, p, "settled")
+        elif not self.initialised:
+            cmd = self._emit(self._exploratory_move(), KIND_PROBE, p, "initial")
+        else:
+            cmd = self._task(g, p, offset)
+        self._last_u = cmd.u.copy()
+        return cmd
+
+    def _digest(self, sample: Sample) -> None:
+        if self.initialised:
+            self.observe(sample)
+            return
+        self.samples.append(sample)
+        if len(self.samples) >= self.config.n_initial_probes:
+            self.initialise(list(self.samples))
+            self.initialised = True
+
+    def _exploratory_move(self) -> Array:
+        """CADeT's initial probe sequence (Algorithm 1, line 4): pairs (d, −d)."""
+        k = self._n_explore
+        self._n_explore += 1
+        if self._dir is None or k % 2 == 0:
+            d = self.rng.normal(size=self.m)
+            self._dir = d / np.linalg.norm(d)
+            return self.config.probe_magnitude_mm * self._dir
+        return -self.config.probe_magnitude_mm * self._dir
+
+    def _task(self, g: Array, p: Array, offset: Array) -> Command:
+        """Bounded task command and the settlement test (eq. settlement_condition)."""
+        u = np.asarray(self.control(g, p, offset), dtype=float)
+        if not np.all(np.isfinite(u)):
+            return self._emit(np.zeros(self.m), KIND_HOLD, p, "nonfinite_command")
+        u = keep_in_workspace(saturate(u, self.u_max), offset, self.config.workspace_mm)
+        c = self.config
+        e = float(shape_error(p, self.p_desired))
+        if e <= c.settle_error_mm and float(np.linalg.norm(u)) <= c.settle_command_mm:
+            self.n_settle += 1
+        else:
+            self.n_settle = 0
+        if self.n_settle >= c.settle_cycles:
+            self.settled = True
+            return self._emit(np.zeros(self.m), KIND_HOLD, p, "settled")
+        return self._emit(u, KIND_TASK, p, self.name)
+
+    def _emit(self, u: Array, kind: str, p: Array, status: str) -> Command:
+        u = np.clip(np.asarray(u, dtype=float), -self.u_max, self.u_max)
+        finite = bool(np.all(np.isfinite(p)))
+        diag = {
+            "belief": COUPLED_CERTAIN.copy(),
+            "entropy": 0.0,
+            "error": float(shape_error(p, self.p_desired)) if finite else math.nan,
+            "backend": None,
+            "status": status,
+            "score": math.nan,
+            "weight": math.nan,
+            "phase": "initial" if not self.initialised else kind,
+            "map_mode": 1,
+            **self.info(),
+        }
+        return Command(u=u, kind=kind, diagnostics=diag)

@@ -1,0 +1,288 @@
+"""``cadet eval manipulation`` — the component ablation of §VII-F (Table component_ablation).
+
+Variants of the full controller on the same coupled-scenario seeds (trial i
+uses seed ``seed_offset + 1000 + i``, the Coupled seeds of ``cadet eval
+modes``): ``full``, ``no_mode_conditioning`` (every observation updates the
+GP; b1 replaced by 1 in the MPC), ``hard_mode_mpc`` (𝟙[τ̂ = 1] instead of b1)
+and ``jacobian_coupling`` (the GP replaced by the recursive Jacobian estimate).
+
+Metrics (:func:`task_metrics`, shared with ``cadet eval baselines``):
+
+* success rate — the trial settled (eq. settlement_condition) with
+  e ≤ ε_p within its time limit (``max_cycles``);
+* task time — time to settlement (including the N_s settlement cycles), mean
+  ± sd over the successful trials;
+* average DTR — per trial the mean α_t over its task cycles, then the mean
+  over trials (the simulator's noise-free α_t).
+
+This module also holds the CLI conventions the four manipulation commands
+share (:func:`add_suite_args`, :func:`check_suite_args`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cadet_ppl.config import CadetConfig
+from cadet_ppl.experiments.report import (
+    fmt_ms,
+    fmt_pair,
+    mean_sd,
+    paper_reference,
+    pct,
+    write_csv_atomic,
+    write_json_atomic,
+    write_text_atomic,
+)
+from cadet_ppl.experiments.suite import run_suite
+from cadet_ppl.experiments.trial import TrialSpec
+
+VARIANTS = ("full", "no_mode_conditioning", "hard_mode_mpc", "jacobian_coupling")
+COUPLED_SEED_BASE = 1000
+"""Coupled trials use seeds ``seed_offset + 1000 + i`` (as in ``cadet eval modes``)."""
+TRIAL_COLUMNS = [
+    "key",
+    "controller",
+    "variant",
+    "seed",
+    "success",
+    "settled",
+    "task_time_s",
+    "conv_time_s",
+    "initial_error_mm",
+    "final_error_mm",
+    "average_dtr",
+    "probes",
+    "identified_mode",
+    "cycles",
+]
+
+
+# --------------------------------------------------------------------- CLI
+def add_suite_args(ap: argparse.ArgumentParser, *, trials: int, out: str) -> None:
+    """The options every manipulation command shares (``cadet eval modes`` conventions)."""
+    ap.add_argument("--trials", type=int, default=trials, help="trials per condition")
+    ap.add_argument(
+        "--seed-offset",
+        type=int,
+        default=0,
+        help="0 = the evaluation seeds; tune only on offsets >= 10000",
+    )
+    ap.add_argument("--scenario", default="pancreas")
+    ap.add_argument("--max-cycles", type=int, default=None)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--executor", default="local", choices=("local", "ray"))
+    ap.add_argument("--ray-address", default=None)
+    ap.add_argument("--out", default=out)
+    ap.add_argument("--figures", action="store_true", help="write the paper's figures too")
+    ap.add_argument("--no-progress", action="store_true")
+
+
+def check_suite_args(args: argparse.Namespace) -> None:
+    """ValueError for impossible values, before any file is written."""
+    if args.trials < 1:
+        raise ValueError(f"--trials={args.trials}: expected an integer >= 1")
+    if args.workers < 1:
+        raise ValueError(f"--workers={args.workers}: expected an integer >= 1")
+    if args.seed_offset < 0:
+        raise ValueError(f"--seed-offset={args.seed_offset}: expected an integer >= 0")
+    if args.max_cycles is not None and args.max_cycles < 1:
+        raise ValueError(f"--max-cycles={args.max_cycles}: expected an integer >= 1")
+    import sim2d
+
+    sim2d.load_scenario(args.scenario)
+
+
+def suite_kwargs(args: argparse.Namespace) -> dict[str, Any]:
+    return dict(
+        workers=args.workers,
+        executor=args.executor,
+        ray_address=args.ray_address,
+        progress=not args.no_progress,
+    )
+
+
+# ----------------------------------------------------------------- metrics
+def conv_time(result: dict[str, Any], eps_p: float) -> float | None:
+    """First time (s from the trial start) at which e_t ≤ ε_p; None if never."""
+    err = np.asarray(result["curves"]["error"], float)
+    hit = np.flatnonzero(err <= eps_p)
+    return float(result["curves"]["t"][hit[0]]) if hit.size else None
+
+
+def task_metrics(results: list[dict[str, Any]], eps_p: float) -> dict[str, Any]:
+    """Success rate, task time, average DTR and time to e ≤ ε_p over a set of trials."""
+    n = len(results)
+    ok = [r for r in results if r["success"]]
+    return {
+        "trials": n,
+        "success_rate": len(ok) / n if n else None,
+        "task_time_s": mean_sd([r["task_time_s"] for r in ok]),
+        "average_dtr": float(np.mean([r["average_dtr"] for r in results])) if n else None,
+        "conv_time_s": mean_sd([conv_time(r, eps_p) for r in results]),
+        "final_error_mm": mean_sd([r["final_error_mm"] for r in results]),
+        "probes": mean_sd([float(r["probes"]) for r in results]),
+    }
+
+
+def mean_curve(
+    results: list[dict[str, Any]], column: str, period_s: float = 0.1
+) -> dict[str, list[float]]:
+    """Mean and sd of a per-cycle column against time; trials padded with their last value."""
+    curves = [list(r["curves"][column]) for r in results if r["curves"][column]]
+    if not curves:
+        return {"t": [], "mean": [], "sd": []}
+    n = max(len(c) for c in curves)
+    arr = np.array([c + [c[-1]] * (n - len(c)) for c in curves], float)
+    return {
+        "t": (np.arange(n) * period_s).round(6).tolist(),
+        "mean": np.nanmean(arr, 0).tolist(),
+        "sd": np.nanstd(arr, 0).tolist(),
+    }
+
+
+def trial_rows(results: list[dict[str, Any]], eps_p: float) -> list[dict[str, Any]]:
+    return [
+        dict(
+            r, key=f"{r['controller']}-{r['variant']}-{r['seed']}", conv_time_s=conv_time(r, eps_p)
+        )
+        for r in results
+    ]
+
+
+# -------------------------------------------------------------- experiment
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="cadet eval manipulation",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    add_suite_args(ap, trials=50, out="runs/manipulation")
+    ap.add_argument("--variant", nargs="+", default=list(VARIANTS), choices=VARIANTS)
+    return ap
+
+
+def specs_for(variant: str, args: argparse.Namespace, base: CadetConfig) -> list[TrialSpec]:
+    cfg = base.replace(variant=variant)
+    return [
+        TrialSpec(
+            scenario=args.scenario,
+            mode="coupled",
+            seed=args.seed_offset + COUPLED_SEED_BASE + i,
+            config=cfg,
+            max_cycles=args.max_cycles,
+        )
+        for i in range(args.trials)
+    ]
+
+
+def run(args: argparse.Namespace, base: CadetConfig | None = None) -> dict[str, Any]:
+    """Run every variant; write per-variant summaries and CSVs, summary.json and report.md."""
+    check_suite_args(args)
+    base = base or CadetConfig()
+    out = Path(args.out)
+    eps = base.settle_error_mm
+    summary: dict[str, Any] = {}
+    for variant in args.variant:
+        t0 = time.perf_counter()
+        results = run_suite(
+            specs_for(variant, args, base), out=out, tag=variant, **suite_kwargs(args)
+        )
+        s = task_metrics(results, eps)
+        s.update(
+            variant=variant,
+            wall_time_s=time.perf_counter() - t0,
+            error_curve=mean_curve(results, "error"),
+            dtr_curve=mean_curve(results, "dtr"),
+        )
+        write_csv_atomic(out / variant / "trials.csv", trial_rows(results, eps), TRIAL_COLUMNS)
+        summary[variant] = s
+    write_json_atomic(out / "summary.json", summary)
+    write_text_atomic(out / "report.md", report(summary))
+    if args.figures:
+        write_figures(out, summary)
+    return summary
+
+
+def write_figures(out: Path, summary: dict[str, Any]) -> list[Path]:
+    """Mean shape error vs time per variant as ``out/fig_ablation_error.{png,pdf}``."""
+    figures = load_figures()
+    if figures is None:
+        return []
+    curves = {
+        v: (s["error_curve"]["t"], s["error_curve"]["mean"])
+        for v, s in summary.items()
+        if s["error_curve"]["t"]
+    }
+    return list(figures.plot_gp_contamination(curves, out / "fig_ablation_error"))
+
+
+def load_figures() -> Any:
+    """:mod:`viz.figures`, or None when the viewer package is not installed."""
+    try:
+        from viz import figures
+    except ImportError:
+        return None
+    return figures
+
+
+PAPER_VARIANT = {"full": "full_cadet"}
+
+
+def report(summary: dict[str, Any]) -> str:
+    """Table component_ablation with the project's numbers beside the paper's."""
+    ref = {r["variant"]: r for r in paper_reference()["component_ablation"]}
+    lines = [
+        "# Component ablation (sim2d) — `cadet eval manipulation`",
+        "",
+        "Coupled trials, same seeds for every variant. Success: settled with e ≤ ε_p "
+        "within the time limit. Task time over successful trials. Paper: SOFA.",
+        "",
+        "| variant | trials | success | paper | task time (s) | paper | avg DTR | paper | "
+        "time to e ≤ ε_p (s) | wall (s) |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for v, s in summary.items():
+        p = ref.get(PAPER_VARIANT.get(v, v), {})
+        lines.append(
+            f"| {v} | {s['trials']} | {pct(s['success_rate'])} | {pct(p.get('success_rate'))} | "
+            f"{fmt_ms(s['task_time_s'])} | {fmt_pair(p.get('task_time_s'))} | "
+            f"{pct(s['average_dtr'])} | {pct(p.get('average_dtr'))} | "
+            f"{fmt_ms(s['conv_time_s'])} | {s['wall_time_s']:.0f} |"
+        )
+    lines += ["", ranking_note(summary, "success_rate", "full"), ""]
+    return "\n".join(lines) + "\n"
+
+
+def ranking_note(summary: dict[str, Any], key: str, ours: str) -> str:
+    """One sentence: does ``ours`` rank first on ``key``, as in the paper?"""
+    vals = {k: v[key] for k, v in summary.items() if v.get(key) is not None}
+    if ours not in vals or len(vals) < 2:
+        return ""
+    best = max(vals.values())
+    top = [k for k, v in vals.items() if v == best]
+    if top == [ours]:
+        return f"`{ours}` has the highest {key} (as in the paper)."
+    if ours in top:
+        return f"`{ours}` ties for the highest {key} with {', '.join(t for t in top if t != ours)}."
+    return (
+        f"`{ours}` does **not** have the highest {key} here (best: {', '.join(top)}); "
+        "the paper reports it first."
+    )
+
+
+def main(argv: list[str]) -> int:
+    args = build_parser().parse_args(argv)
+    summary = run(args)
+    for v, s in summary.items():
+        print(
+            f"{v}: success {pct(s['success_rate'])}, task time {fmt_ms(s['task_time_s'])} s, "
+            f"avg DTR {pct(s['average_dtr'])}"
+        )
+    print(f"wrote {args.out}/report.md")
+    return 0

@@ -1,0 +1,450 @@
+"""``cadet eval robustness`` — GP contamination, reachability, mode switches.
+
+**GP contamination (§VII-E, Fig. gp_contamination).** Coupled trials under
+three conditions: ``clean`` (full CADeT), ``direct`` (``variant =
+"direct_gp_update"``: every observation updates the GP) and ``gated`` (full
+CADeT, the confidence gate β_GP, N_GP). In ``direct`` and ``gated``, M = 4
+non-Coupled observations are injected early: :class:`FrozenTargetPlant`
+reports the target as not moving (a Decoupled response, Δp = 0 up to the
+tracking noise) for the responses to the first M commands — the first M of
+the N_0 initial probes, whose (d, −d) pairs bring the tissue back to its start
+so the tracking resumes without a jump. Direct updating admits them into the
+GP as Coupled data; the gate sees fewer than N_GP consecutive confident
+updates and rejects them. Output: shape-error curves (mean ± sd) per
+condition, time to e ≤ ε_p, success rate.
+
+**Reachability (§VIII-D, Table physical_results with sim numbers).** Cases
+coupled / decoupled / blocked with reachable p_d, and coupled / blocked with
+an unreachable p_d (sim2d's ``reachable=False``: a per-feature offset the
+local deformation cannot produce). Per case: fraction with the mode
+identified (the trial-level rule of ``cadet eval modes``), initial and final
+error. A residual error with the mode identified separates limited
+reachability from failed inference.
+
+**Mode switches (beyond the paper).** Coupled trials with an adhesion
+failure at ``--failure-time`` (Coupled → Decoupled) and with an obstacle
+appearing at ``--obstacle-time`` (Coupled → Blocked while engaged, → Coupled
+on release), each with ``transition_epsilon`` = 0 (the paper) and
+``--transition-epsilon`` (the sticky-HMM option). Re-identification time:
+from the event (the failure time; the first engaged cycle; the first cycle
+after release) to the first cycle from which the MAP mode equals the new
+mode for 3 consecutive cycles.
+
+Seeds: case k, trial i uses ``seed_offset + 1000·k + i`` with k the mode's
+index (decoupled 0, coupled 1, blocked 2), as in ``cadet eval modes``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cadet_ppl.config import CadetConfig
+from cadet_ppl.experiments.manipulation import (
+    add_suite_args,
+    check_suite_args,
+    conv_time,
+    load_figures,
+    mean_curve,
+    suite_kwargs,
+    task_metrics,
+)
+from cadet_ppl.experiments.report import (
+    fmt_ms,
+    mean_sd,
+    paper_reference,
+    pct,
+    write_json_atomic,
+    write_text_atomic,
+)
+from cadet_ppl.experiments.suite import run_suite
+from cadet_ppl.experiments.trial import TrialSpec
+from cadet_ppl.plant import Observation
+from cadet_ppl.trial_log import MODES
+
+N_CONTAMINATED = 4
+"""M: non-Coupled observations injected early (§VII-E)."""
+CONSECUTIVE = 3
+"""MAP cycles in a row that count as (re-)identification."""
+PARTS = ("contamination", "reachability", "switches")
+WRAPPER = "cadet_ppl.experiments.robustness:contaminate"
+
+
+# --------------------------------------------------------- contamination plant
+class FrozenTargetPlant:
+    """A plant wrapper that reports the target as not moving for some responses.
+
+    The observations returned by ``apply`` calls number 1..``n`` carry the
+    target features of the start of the trial (with this cycle's tracking
+    noise where the plant reports the noise-free features in ``info``), so the
+    controller sees n Decoupled-looking responses. Everything else passes
+    through. ``info["injected"]`` marks the faked cycles.
+    """
+
+    def __init__(self, plant: Any, n: int = N_CONTAMINATED) -> None:
+        self.plant = plant
+        self.n = int(n)
+        self.action_dim = plant.action_dim
+        self.u_max_mm = plant.u_max_mm
+        self.control_period_s = plant.control_period_s
+        self._k = 0
+        self._p_ref: np.ndarray | None = None
+
+    def __getattr__(self, name: str) -> Any:  # trial_summary, scenario, scene_snapshot ...
+        return getattr(self.plant, name)
+
+    @property
+    def desired_target(self) -> np.ndarray:
+        return self.plant.desired_target
+
+    def reset_plant(self, seed: int) -> tuple[Observation, dict[str, Any]]:
+        obs, info = self.plant.reset_plant(seed)
+        self._k = 0
+        self._p_ref = np.asarray(
+            info.get("target_features_true", obs.target_features), float
+        ).copy()
+        return obs, info
+
+    def apply(self, u: np.ndarray) -> tuple[Observation, dict[str, Any]]:
+        obs, info = self.plant.apply(u)
+        self._k += 1
+        if self._k > self.n or self._p_ref is None:
+            return obs, dict(info, injected=False)
+        noise = (
+            np.asarray(obs.target_features) - np.asarray(info["target_features_true"])
+            if "target_features_true" in info
+            else 0.0
+        )
+        fake = Observation(obs.proxy_features, self._p_ref + noise, obs.time_s, obs.grasp_offset_mm)
+        return fake, dict(info, injected=True)
+
+
+def contaminate(plant: Any, spec: TrialSpec) -> FrozenTargetPlant:
+    """The plant wrapper of the contaminated conditions (``module:function`` form)."""
+    return FrozenTargetPlant(plant, N_CONTAMINATED)
+
+
+def run_wrapped_suite(
+    specs: list[TrialSpec], out: Path, tag: str, args: argparse.Namespace
+) -> list[dict[str, Any]]:
+    """Run contaminated specs through :func:`run_suite` (any executor, resumable)."""
+    specs = [dataclasses.replace(s, plant_wrapper=WRAPPER) for s in specs]
+    return run_suite(specs, out=out, tag=tag, **suite_kwargs(args))
+
+
+# ------------------------------------------------------------------ helpers
+def reidentified_after(
+    belief: list[list[float]], t: list[float], start: int, mode: int, consecutive: int = CONSECUTIVE
+) -> float | None:
+    """Time from cycle ``start`` until the MAP mode is ``mode`` for ``consecutive`` cycles."""
+    run = 0
+    for k in range(start, len(belief)):
+        run = run + 1 if int(np.argmax(belief[k])) == mode else 0
+        if run >= consecutive:
+            return float(t[k - consecutive + 1] - t[start])
+    return None
+
+
+def switch_metrics(
+    results: list[dict[str, Any]], kind: str, event_time: float, period: float
+) -> dict[str, Any]:
+    """Re-identification times of one switch condition."""
+    delays: list[float | None] = []
+    rel_delays: list[float | None] = []
+    n_event = n_release = 0
+    for r in results:
+        c = r["curves"]
+        t, belief, engaged = c["t"], c["belief"], c["engaged"]
+        if kind == "adhesion_failure":
+            start = next((k for k, tk in enumerate(t) if tk >= event_time - 1e-9), None)
+            new = MODES.index("decoupled")
+        else:
+            start = next((k for k, e in enumerate(engaged) if e), None)
+            new = MODES.index("blocked")
+        if start is None:
+            continue
+        n_event += 1
+        delays.append(reidentified_after(belief, t, start, new))
+        if kind == "obstacle":
+            rel = next((k for k in range(start, len(engaged)) if not engaged[k]), None)
+            if rel is not None:
+                n_release += 1
+                rel_delays.append(reidentified_after(belief, t, rel, MODES.index("coupled")))
+    found: list[float | None] = [d for d in delays if d is not None]
+    return {
+        "trials": len(results),
+        "events": n_event,
+        "reidentified": len(found) / n_event if n_event else None,
+        "reidentify_time_s": mean_sd(found),
+        "releases": n_release,
+        "release_reidentified": (
+            sum(d is not None for d in rel_delays) / n_release if n_release else None
+        ),
+        "release_reidentify_time_s": mean_sd([d for d in rel_delays if d is not None]),
+    }
+
+
+# --------------------------------------------------------------- the parts
+def contamination(args: argparse.Namespace, base: CadetConfig, out: Path) -> dict[str, Any]:
+    conds = {"clean": base, "direct": base.replace(variant="direct_gp_update"), "gated": base}
+    res_all: dict[str, Any] = {}
+    eps = base.settle_error_mm
+    for name, cfg in conds.items():
+        specs = [
+            TrialSpec(
+                scenario=args.scenario,
+                mode="coupled",
+                seed=args.seed_offset + 1000 + i,
+                config=cfg,
+                max_cycles=args.max_cycles,
+                controller="cadet",
+            )
+            for i in range(args.trials)
+        ]
+        tag = f"contamination_{name}"
+        res = (
+            run_suite(specs, out=out, tag=tag, **suite_kwargs(args))
+            if name == "clean"
+            else run_wrapped_suite(specs, out, tag, args)
+        )
+        s = task_metrics(res, eps)
+        s["error_curve"] = mean_curve(res, "error")
+        s["conv_times_s"] = [conv_time(r, eps) for r in res]
+        res_all[name] = s
+    return res_all
+
+
+REACH_CASES = (
+    ("coupled", "coupled", True),
+    ("decoupled", "decoupled", True),
+    ("blocked", "blocked", True),
+    ("coupled_unreachable", "coupled", False),
+    ("blocked_unreachable", "blocked", False),
+)
+
+
+def reachability(args: argparse.Namespace, base: CadetConfig, out: Path) -> dict[str, Any]:
+    table: dict[str, Any] = {}
+    for case, mode, reachable in REACH_CASES:
+        over = {} if reachable else {"reachable": False}
+        specs = [
+            TrialSpec(
+                scenario=args.scenario,
+                mode=mode,
+                seed=args.seed_offset + 1000 * MODES.index(mode) + i,
+                config=base,
+                max_cycles=args.max_cycles,
+                scenario_overrides=over,
+            )
+            for i in range(args.trials)
+        ]
+        res = run_suite(specs, out=out, tag=f"reach_{case}", **suite_kwargs(args))
+        table[case] = {
+            "mode": mode,
+            "reachable": reachable,
+            "trials": len(res),
+            "identified": float(np.mean([r["identified_mode"] == mode for r in res])),
+            "initial_error_mm": mean_sd([r["initial_error_mm"] for r in res]),
+            "final_error_mm": mean_sd([r["final_error_mm"] for r in res]),
+            "success_rate": float(np.mean([r["success"] for r in res])),
+        }
+    return table
+
+
+def switches(args: argparse.Namespace, base: CadetConfig, out: Path) -> dict[str, Any]:
+    events = {
+        "adhesion_failure": ({"adhesion_failure_time_s": args.failure_time}, args.failure_time),
+        "obstacle": ({"obstacle_appear_time_s": args.obstacle_time}, args.obstacle_time),
+    }
+    table: dict[str, Any] = {}
+    for kind, (over, t_event) in events.items():
+        for eps in (0.0, args.transition_epsilon):
+            cfg = base.replace(transition_epsilon=eps)
+            specs = [
+                TrialSpec(
+                    scenario=args.scenario,
+                    mode="coupled",
+                    seed=args.seed_offset + 1000 + i,
+                    config=cfg,
+                    max_cycles=args.max_cycles,
+                    scenario_overrides=over,
+                )
+                for i in range(args.trials)
+            ]
+            res = run_suite(specs, out=out, tag=f"switch_{kind}_eps{eps:g}", **suite_kwargs(args))
+            table[f"{kind}_eps{eps:g}"] = {
+                "event": kind,
+                "transition_epsilon": eps,
+                "event_time_s": t_event,
+                **switch_metrics(res, kind, t_event, 0.1),
+            }
+    return table
+
+
+# ---------------------------------------------------------------------- CLI
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="cadet eval robustness",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    add_suite_args(ap, trials=10, out="runs/robustness")
+    ap.add_argument("--part", nargs="+", default=list(PARTS), choices=PARTS)
+    ap.add_argument(
+        "--failure-time",
+        type=float,
+        default=1.5,
+        help="adhesion failure time (s) of the mode-switch trials",
+    )
+    ap.add_argument(
+        "--obstacle-time",
+        type=float,
+        default=1.2,
+        help="obstacle appearance time (s) of the mode-switch trials",
+    )
+    ap.add_argument(
+        "--transition-epsilon",
+        type=float,
+        default=0.02,
+        help="the sticky-HMM switch probability compared with 0",
+    )
+    return ap
+
+
+def check_args(args: argparse.Namespace) -> None:
+    check_suite_args(args)
+    for name in ("failure_time", "obstacle_time"):
+        v = getattr(args, name)
+        if not (math.isfinite(v) and v >= 0):
+            raise ValueError(f"--{name.replace('_', '-')}={v}: expected a finite number >= 0")
+    if not 0 < args.transition_epsilon < 0.5:
+        raise ValueError(f"--transition-epsilon={args.transition_epsilon}: expected (0, 0.5)")
+
+
+def run(args: argparse.Namespace, base: CadetConfig | None = None) -> dict[str, Any]:
+    check_args(args)
+    base = base or CadetConfig()
+    out = Path(args.out)
+    summary: dict[str, Any] = {}
+    funcs = {"contamination": contamination, "reachability": reachability, "switches": switches}
+    for part in args.part:
+        t0 = time.perf_counter()
+        summary[part] = funcs[part](args, base, out)
+        summary[part + "_wall_time_s"] = time.perf_counter() - t0
+    write_json_atomic(out / "summary.json", summary)
+    write_text_atomic(out / "report.md", report(summary))
+    if args.figures:
+        write_figures(out, summary)
+    return summary
+
+
+def write_figures(out: Path, summary: dict[str, Any]) -> list[Path]:
+    """Fig. gp_contamination (shape error vs time) as ``out/fig_gp_contamination.{png,pdf}``."""
+    figures = load_figures()
+    if figures is None or "contamination" not in summary:
+        return []
+    labels = {"gated": "Gated", "clean": "Clean", "direct": "Direct update"}
+    curves = {
+        labels[k]: (v["error_curve"]["t"], v["error_curve"]["mean"])
+        for k, v in summary["contamination"].items()
+        if v["error_curve"]["t"]
+    }
+    return list(figures.plot_gp_contamination(curves, out / "fig_gp_contamination"))
+
+
+def _at(curve: dict[str, list[float]], t: float) -> str:
+    if not curve["t"]:
+        return "–"
+    k = min(int(round(t / 0.1)), len(curve["t"]) - 1)
+    return f"{curve['mean'][k]:.1f}"
+
+
+def report(summary: dict[str, Any]) -> str:
+    lines = ["# Robustness (sim2d) — `cadet eval robustness`", ""]
+    if "contamination" in summary:
+        c = summary["contamination"]
+        lines += [
+            "## GP contamination (§VII-E)",
+            "",
+            f"M = {N_CONTAMINATED} non-Coupled responses injected early (the first "
+            f"{N_CONTAMINATED} initial probes). Paper (Fig. gp_contamination, "
+            "qualitative): direct updating converges more slowly; gated stays close "
+            "to clean.",
+            "",
+            "| condition | trials | success | time to e ≤ ε_p (s) | e at 1.5 s | "
+            "e at 2 s | e at 3 s (mm) |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        for name, s in c.items():
+            cur = s["error_curve"]
+            lines.append(
+                f"| {name} | {s['trials']} | {pct(s['success_rate'])} | "
+                f"{fmt_ms(s['conv_time_s'], 2)} | {_at(cur, 1.5)} | {_at(cur, 2.0)} | "
+                f"{_at(cur, 3.0)} |"
+            )
+        lines.append("")
+    if "reachability" in summary:
+        ref = paper_reference()["physical_experiments"]["cases"]
+        lines += [
+            "## Reachability and failure cases (§VIII-D)",
+            "",
+            "Shaped like the paper's Table physical_results; the paper column gives the "
+            "range over its physical cases of the same condition.",
+            "",
+            "| case | condition | p_d | trials | mode identified | initial error (mm) | "
+            "final error (mm) | paper initial | paper final |",
+            "|---|---|---|---|---|---|---|---|---|",
+        ]
+        for case, s in summary["reachability"].items():
+            limited = not s["reachable"]
+            same = [
+                r
+                for r in ref
+                if r["mode"] == s["mode"] and bool(r.get("reachability_limited", False)) == limited
+            ]
+
+            def rng(k: str, same: list[dict[str, Any]] = same) -> str:
+                if not same:
+                    return "–"
+                return f"{min(r[k] for r in same):.1f}–{max(r[k] for r in same):.1f}"
+
+            lines.append(
+                f"| {case} | {s['mode']} | {'reachable' if s['reachable'] else 'unreachable'}"
+                f" | {s['trials']} | {pct(s['identified'])} | "
+                f"{fmt_ms(s['initial_error_mm'])} | {fmt_ms(s['final_error_mm'])} | "
+                f"{rng('initial_error_mm')} | {rng('final_error_mm')} |"
+            )
+        lines.append("")
+    if "switches" in summary:
+        lines += [
+            "## Mode switches (beyond the paper)",
+            "",
+            f"Re-identified: MAP = new mode for {CONSECUTIVE} consecutive cycles.",
+            "",
+            "| event | ε_trans | trials | events | re-identified | time (s) | releases | "
+            "back to Coupled | time (s) |",
+            "|---|---|---|---|---|---|---|---|---|",
+        ]
+        for s in summary["switches"].values():
+            lines.append(
+                f"| {s['event']} at {s['event_time_s']:g} s | "
+                f"{s['transition_epsilon']:g} | {s['trials']} | {s['events']} | "
+                f"{pct(s['reidentified'])} | {fmt_ms(s['reidentify_time_s'], 2)} | "
+                f"{s['releases']} | {pct(s['release_reidentified'])} | "
+                f"{fmt_ms(s['release_reidentify_time_s'], 2)} |"
+            )
+        lines.append("")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str]) -> int:
+    args = build_parser().parse_args(argv)
+    run(args)
+    print(f"wrote {args.out}/report.md")
+    return 0
