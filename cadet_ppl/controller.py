@@ -236,8 +236,10 @@ class CadetController:
         if variant == "jacobian_coupling":
             assert self.adhesion_jacobian is not None
             self.adhesion_jacobian.update(dg, dp)
-        else:
-            self.gp.add_pair(g_prev, dg, dp)
+        # The GP is fed in every variant: in ``jacobian_coupling`` only its
+        # posterior variance is used (it depends on the training inputs alone),
+        # so that ablation swaps the coupling mean and nothing else.
+        self.gp.add_pair(g_prev, dg, dp)
 
     def _initialise_from_buffer(self) -> None:
         """Fit P_n, build P_stiff, replay the buffer, seed the GP (Algorithm 1, lines 16–18)."""
@@ -276,8 +278,8 @@ class CadetController:
         """μ_t(g) and its element variances; the recursive estimate in the ablation."""
         mu_J, var_J = self.gp.predict(g)
         if self.adhesion_jacobian is not None:
-            # jacobian_coupling ablation: the recursive estimate replaces the GP mean;
-            # the GP's variance (prior until data arrive) keeps eq. (L=1) proper.
+            # jacobian_coupling ablation: the recursive estimate replaces the GP
+            # mean; the GP's variance keeps eq. (L=1) as in the full controller.
             return self.adhesion_jacobian.J.copy(), var_J
         return mu_J, var_J
 

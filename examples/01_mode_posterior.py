@@ -29,8 +29,10 @@ LETTERS = "DCB"  # decoupled, coupled, blocked
 
 def _strip(probs: np.ndarray, valid: np.ndarray | None = None) -> str:
     m = np.argmax(np.nan_to_num(probs, nan=-1.0), axis=1)
-    return "".join(LETTERS[k] if valid is None or v else "." for k, v in
-                   zip(m, valid if valid is not None else m))
+    return "".join(
+        LETTERS[k] if valid is None or v else "."
+        for k, v in zip(m, valid if valid is not None else m)
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -51,9 +53,12 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         trial = args.trial
         if trial is None:
-            spec = SyntheticTrialSpec(n_cycles=20 if args.tiny else 70, task_mm=1.0,
-                                      schedule=((0, 1), (14, 2)) if args.tiny
-                                      else ((0, 1), (25, 0), (45, 2)), seed=2)
+            spec = SyntheticTrialSpec(
+                n_cycles=20 if args.tiny else 70,
+                task_mm=1.0,
+                schedule=((0, 1), (14, 2)) if args.tiny else ((0, 1), (25, 0), (45, 2)),
+                seed=2,
+            )
             trial = str(write_trial(tmp, spec))
         res = smooth_trial(trial, switch_prob=args.switch_prob)
         r = res.responses
@@ -69,16 +74,21 @@ def main(argv: list[str] | None = None) -> int:
         cut = ("u", "dg", "dp", "valid", "kind", "filter_belief", "filter_valid")
         sub = dataclasses.replace(r, true_mode=None, **{k: getattr(r, k)[:40] for k in cut})
         args_hmm = (sub, res.lambda_b, res.noise_scale, res.switch_prob)
-        exact = hmm.forward_backward(hmm.emission_log_likelihoods(*args_hmm[:3]),
-                                     res.switch_prob).smoothed
+        exact = hmm.forward_backward(
+            hmm.emission_log_likelihoods(*args_hmm[:3]), res.switch_prob
+        ).smoothed
         pyro_marg = hmm.pyro_smoothed_marginals(*args_hmm)
-        print(f"TraceEnum_ELBO.compute_marginals vs forward-backward: max |Δ| = "
-              f"{np.abs(pyro_marg - exact).max():.2e} over {len(sub)} cycles")
+        print(
+            f"TraceEnum_ELBO.compute_marginals vs forward-backward: max |Δ| = "
+            f"{np.abs(pyro_marg - exact).max():.2e} over {len(sub)} cycles"
+        )
         n = 5 if args.tiny else args.samples
         paths = hmm.sample_mode_paths(*args_hmm, num_samples=n, seed=0)
         freq = np.stack([(paths == k).mean(0) for k in range(3)], axis=1)
-        print(f"infer_discrete(temperature=1), {n} joint draws: max |freq − marginal| = "
-              f"{np.abs(freq - exact).max():.3f} (Monte Carlo, ~1/sqrt({n}))")
+        print(
+            f"infer_discrete(temperature=1), {n} joint draws: max |freq − marginal| = "
+            f"{np.abs(freq - exact).max():.3f} (Monte Carlo, ~1/sqrt({n}))"
+        )
     return 0
 
 

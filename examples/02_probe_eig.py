@@ -47,11 +47,16 @@ def main(argv: list[str] | None = None) -> int:
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--trial", default=None, help="trial directory (default: a synthetic log)")
-    ap.add_argument("--belief", default="0.45,0.1,0.45",
-                    help="mode belief b over (decoupled, coupled, blocked)")
+    ap.add_argument(
+        "--belief", default="0.45,0.1,0.45", help="mode belief b over (decoupled, coupled, blocked)"
+    )
     ap.add_argument("--candidates", type=int, default=8, help="probe directions")
-    ap.add_argument("--magnitude", type=float, default=0.5,
-                    help="probe size (mm); small, so the modes stay partly ambiguous")
+    ap.add_argument(
+        "--magnitude",
+        type=float,
+        default=0.5,
+        help="probe size (mm); small, so the modes stay partly ambiguous",
+    )
     ap.add_argument("--tiny", action="store_true", help="tiny budgets (tests)")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
@@ -66,7 +71,7 @@ def main(argv: list[str] | None = None) -> int:
     lik = CompiledLikelihood(r.proxy, R)
     params = scm.ScmParameters.from_proxy(r.proxy, R)
     m = r.proxy.m
-    angles = np.pi * np.arange(args.candidates) / args.candidates   # ±δu carry the same info
+    angles = np.pi * np.arange(args.candidates) / args.candidates  # ±δu carry the same info
     U = np.zeros((args.candidates, m))
     U[:, 0], U[:, 1] = np.cos(angles), np.sin(angles)
     U *= args.magnitude
@@ -85,26 +90,39 @@ def main(argv: list[str] | None = None) -> int:
         torch.manual_seed(args.seed)
         nmc = nmc_eig(oed_model, torch.as_tensor(U), ["dg", "dp"], ["tau"], N=N, M=M).numpy()
     rng = np.random.default_rng(args.seed)
-    mi = probing.mutual_information(lik, b, U, r.mu_J, r.var_J,
-                                    n_samples=32 if args.tiny else 512, rng=rng)
+    mi = probing.mutual_information(
+        lik, b, U, r.mu_J, r.var_J, n_samples=32 if args.tiny else 512, rng=rng
+    )
     score = probing.moment_matched_entropy(lik, b, U, r.mu_J, r.var_J)
     h_b = float(-np.sum(b[b > 0] * np.log(b[b > 0])))
-    print(f"trial {trial}: n_g={r.n_g}, n_p={r.n_p}, m={m}; belief {np.round(b, 3)}, "
-          f"H(b) = {h_b:.4f} nat")
+    print(
+        f"trial {trial}: n_g={r.n_g}, n_p={r.n_p}, m={m}; belief {np.round(b, 3)}, "
+        f"H(b) = {h_b:.4f} nat"
+    )
     print(f"{'angle°':>7} {'nmc_eig (oed)':>14} {'toolkit MI':>11} {'paper score':>12}")
     for a, x, y, s in zip(np.degrees(angles), nmc, mi, score):
         print(f"{a:7.1f} {x:14.4f} {y:11.4f} {s:12.4f}")
     best = int(np.argmax(mi))
-    bf = probing.mutual_information_bruteforce(lik, b, U[best], r.mu_J, r.var_J,
-                                               method="sample",
-                                               n_samples=200 if args.tiny else 4000,
-                                               rng=np.random.default_rng(args.seed + 1))
-    print(f"best probe {np.round(U[best], 3)} mm: toolkit {mi[best]:.4f}, nmc_eig "
-          f"{nmc[best]:.4f}, brute-force MC {bf:.4f} nat (H(b) = {h_b:.4f}; nested MC "
-          f"is biased high by O(1/M), M={M})")
+    bf = probing.mutual_information_bruteforce(
+        lik,
+        b,
+        U[best],
+        r.mu_J,
+        r.var_J,
+        method="sample",
+        n_samples=200 if args.tiny else 4000,
+        rng=np.random.default_rng(args.seed + 1),
+    )
+    print(
+        f"best probe {np.round(U[best], 3)} mm: toolkit {mi[best]:.4f}, nmc_eig "
+        f"{nmc[best]:.4f}, brute-force MC {bf:.4f} nat (H(b) = {h_b:.4f}; nested MC "
+        f"is biased high by O(1/M), M={M})"
+    )
     agree = float(np.max(np.abs(nmc - mi)))
-    print(f"max |nmc_eig − toolkit| over candidates: {agree:.4f} nat "
-          f"(Monte Carlo tolerance ~{3 / math.sqrt(N):.3f})")
+    print(
+        f"max |nmc_eig − toolkit| over candidates: {agree:.4f} nat "
+        f"(Monte Carlo tolerance ~{3 / math.sqrt(N):.3f})"
+    )
     return 0
 
 

@@ -48,28 +48,50 @@ def main(argv: list[str] | None = None) -> int:
         dirs = args.trial
         if not dirs:
             truth = {"lambda_b": 0.3, "target_noise_mm": 0.5}
-            dirs = [str(write_trial(Path(tmp) / f"t{s}", SyntheticTrialSpec(
-                n_cycles=30 if args.tiny else 60, schedule=((0, 1), (20 if args.tiny else 30, 2)),
-                lambda_b=0.3, target_noise_mm=0.5, seed=s))) for s in (21, 22)]
+            dirs = [
+                str(
+                    write_trial(
+                        Path(tmp) / f"t{s}",
+                        SyntheticTrialSpec(
+                            n_cycles=30 if args.tiny else 60,
+                            schedule=((0, 1), (20 if args.tiny else 30, 2)),
+                            lambda_b=0.3,
+                            target_noise_mm=0.5,
+                            seed=s,
+                        ),
+                    )
+                )
+                for s in (21, 22)
+            ]
         trials = cal.load_trials(dirs)
     results = [cal.calibrate_svi(trials, steps=steps)]
     if n_nuts:
         init = {k: results[0][k].mean for k in cal.PARAMS}
-        results.append(cal.calibrate_nuts(trials, num_samples=n_nuts, warmup_steps=n_nuts,
-                                          init=init, max_tree_depth=3 if args.tiny else 6))
+        results.append(
+            cal.calibrate_nuts(
+                trials,
+                num_samples=n_nuts,
+                warmup_steps=n_nuts,
+                init=init,
+                max_tree_depth=3 if args.tiny else 6,
+            )
+        )
     print(cal.format_report(results, truth))
     noise, eps = results[0]["target_noise_mm"].mean, results[0]["switch_prob"].mean
     ems = [EmissionModel(r) for r in trials]
-    print(f"λ_b sweep (§VII-D) as profile log-likelihood, R_noise scale {noise:.3f} mm, "
-          f"ε {eps:.3f}:")
+    print(
+        f"λ_b sweep (§VII-D) as profile log-likelihood, R_noise scale {noise:.3f} mm, ε {eps:.3f}:"
+    )
     best = None
     for lam in SWEEP + (results[0]["lambda_b"].mean,):
         ll = sum(float(log_marginal(em(lam, noise), eps)) for em in ems)
         best = ll if best is None else max(best, ll)
         print(f"  λ_b = {lam:.3f}: log p(Y) = {ll:10.2f}")
     print("(the calibrated value is last; differences of a few nats are decisive)")
-    print("config fragment:", {k: round(v, 4) for k, v in
-                               results[-1 if n_nuts else 0].config_fragment().items()})
+    print(
+        "config fragment:",
+        {k: round(v, 4) for k, v in results[-1 if n_nuts else 0].config_fragment().items()},
+    )
     assert best is not None and np.isfinite(best)
     return 0
 

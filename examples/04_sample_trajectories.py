@@ -64,11 +64,15 @@ def main(argv: list[str] | None = None) -> int:
         with pyro.plate("trajectories", S, dim=-1):
             tau = None
             for t in pyro.markov(range(T)):
-                probs = torch.full((3,), 1 / 3, dtype=torch.float64) if tau is None \
+                probs = (
+                    torch.full((3,), 1 / 3, dtype=torch.float64)
+                    if tau is None
                     else Vindex(trans)[tau]
+                )
                 tau = pyro.sample(f"tau_{t}", dist.Categorical(probs))
-                dg, dp = scm.observe_step(params, u[:, t], tau, mu_J=mu_J, var_J=var_J,
-                                          suffix=f"_{t}")
+                dg, dp = scm.observe_step(
+                    params, u[:, t], tau, mu_J=mu_J, var_J=var_J, suffix=f"_{t}"
+                )
                 taus.append(tau)
                 dgs.append(dg)
                 dps.append(dp)
@@ -88,10 +92,13 @@ def main(argv: list[str] | None = None) -> int:
         sel = tau == k
         if not sel.any():
             continue
-        ratio = np.linalg.norm(dg[sel], axis=-1).mean() / np.linalg.norm(nominal[sel],
-                                                                         axis=-1).mean()
-        print(f"  {name:<9} {int(sel.sum()):4d} cycles: |Δg|/|A_n u| = {ratio:.3f}, "
-              f"mean |Δp| = {np.linalg.norm(dp[sel], axis=-1).mean():.3f} mm")
+        ratio = (
+            np.linalg.norm(dg[sel], axis=-1).mean() / np.linalg.norm(nominal[sel], axis=-1).mean()
+        )
+        print(
+            f"  {name:<9} {int(sel.sum()):4d} cycles: |Δg|/|A_n u| = {ratio:.3f}, "
+            f"mean |Δp| = {np.linalg.norm(dp[sel], axis=-1).mean():.3f} mm"
+        )
     print(f"(blocked attenuation ≈ λ_b = {args.lambda_b}; the nominal modes ≈ 1 plus noise)")
     if args.out:
         out = Path(args.out)
