@@ -39,7 +39,7 @@ from cadet_ppl.belief import ModeBelief
 from cadet_ppl.config import CadetConfig
 from cadet_ppl.jacobian_gp import AdhesionJacobianGP, CoupledGate
 from cadet_ppl.likelihood import CompiledLikelihood
-from cadet_ppl.metrics import shape_error
+from cadet_ppl.metrics import Settlement, shape_error
 from cadet_ppl.plant import Observation
 from cadet_ppl.probing import Prober
 from cadet_ppl.proxy_jacobian import BroydenJacobian
@@ -70,6 +70,57 @@ class Command:
     diagnostics: dict[str, Any] = field(default_factory=dict)
 
 
+def trial_rng(seed: int) -> np.random.Generator:
+    """The controller-side random stream of a trial (distinct from the plant's)."""
+    return np.random.default_rng(np.random.SeedSequence([int(seed), 0xCADE7]))
+
+
+def validate_task(
+    config: CadetConfig,
+    *,
+    n_p: int,
+    m: int,
+    p_desired: Array,
+    u_max_mm: float | None,
+    min_m: int = 2,
+) -> tuple[Array, float]:
+    """Check a task's p_d and command bound; returns (p_d, u_max = min(config, plant))."""
+    p_desired = np.asarray(p_desired, dtype=float)
+    if p_desired.shape != (n_p,) or not np.all(np.isfinite(p_desired)):
+        raise ValueError(f"p_desired: expected a finite array of shape ({n_p},)")
+    if m < min_m:
+        raise ValueError(f"m={m}: expected an action dimension >= {min_m}")
+    umax = config.u_max_mm if u_max_mm is None else min(config.u_max_mm, float(u_max_mm))
+    if not (umax > 0 and math.isfinite(umax)):
+        raise ValueError(f"u_max_mm={u_max_mm!r}: expected a finite number > 0")
+    return p_desired, float(umax)
+
+
+class InitialProbes:
+    """The N_0 bounded probes of the initial phase (Algorithm 1, line 4).
+
+    Probes have magnitude ε_probe and come in opposite pairs (d, −d) with d
+    uniform on the sphere, so the grasper returns to the grasp start after
+    every pair and the N_0 actions span every direction (A_n is identifiable).
+    The paper only asks for bounded probes; the pairing is our choice.
+    """
+
+    def __init__(self, rng: np.random.Generator, m: int, magnitude: float) -> None:
+        self.rng, self.m, self.magnitude = rng, int(m), float(magnitude)
+        self.count = 0
+        self._dir: Array | None = None
+
+    def next(self) -> Array:
+        """The next probe (m,) in mm."""
+        k = self.count
+        self.count += 1
+        if self._dir is None or k % 2 == 0:
+            d = self.rng.normal(size=self.m)
+            self._dir = d / np.linalg.norm(d)
+            return self.magnitude * self._dir
+        return -self.magnitude * self._dir
+
+
 class CadetController:
     """The CADeT controller (Algorithm 1).
 
@@ -94,19 +145,12 @@ class CadetController:
         seed: int = 0,
         planner: Any | None = None,
     ) -> None:
-        p_desired = np.asarray(p_desired, dtype=float)
-        if p_desired.shape != (n_p,) or not np.all(np.isfinite(p_desired)):
-            raise ValueError(f"p_desired: expected a finite array of shape ({n_p},)")
-        if m < 2:
-            raise ValueError(f"m={m}: expected an action dimension >= 2")
+        self.p_desired, self.u_max = validate_task(
+            config, n_p=n_p, m=m, p_desired=p_desired, u_max_mm=u_max_mm
+        )
         self.config = config
         self.n_g, self.n_p, self.m = int(n_g), int(n_p), int(m)
-        self.p_desired = p_desired
-        umax = config.u_max_mm if u_max_mm is None else min(config.u_max_mm, float(u_max_mm))
-        if not (umax > 0 and math.isfinite(umax)):
-            raise ValueError(f"u_max_mm={u_max_mm!r}: expected a finite number > 0")
-        self.u_max = umax
-        self.rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0xCADE7]))
+        self.rng = trial_rng(seed)
         self._planner = planner
         self.R = np.eye(self.n_p) * config.target_noise_mm**2
         self.belief = ModeBelief(
@@ -121,15 +165,18 @@ class CadetController:
         self.adhesion_jacobian: BroydenJacobian | None = None  # jacobian_coupling variant
         self.q_n = 0
         self.fit_failures: list[str] = []
-        self.n_settle = 0
-        self.settled = False
+        self.settlement = Settlement.from_config(config)
+        self.initial_probes = InitialProbes(self.rng, self.m, config.probe_magnitude_mm)
         self.n_lost = 0
         self.cycle = 0
         self.probes = 0  # probes after the N_0 initial ones
         self._prev: Observation | None = None
         self._last_u = np.zeros(self.m)
-        self._initial_dir: Array | None = None
-        self._n_initial = 0
+
+    @property
+    def settled(self) -> bool:
+        """True once eq. (settlement_condition) held N_s cycles (the trial then holds)."""
+        return self.settlement.settled
 
     # ------------------------------------------------------------------ planner
     @property
@@ -179,9 +226,7 @@ class CadetController:
         if self.settled:
             cmd = self._emit(np.zeros(self.m), KIND_HOLD, p, status="settled")
         elif self.q_n == 0:
-            cmd = self._emit(
-                self._initial_probe(obs.grasp_offset_mm), KIND_PROBE, p, status="initial"
-            )
+            cmd = self._emit(self.initial_probes.next(), KIND_PROBE, p, status="initial")
         elif self.belief.entropy() > self.config.entropy_threshold and self.config.policy != "none":
             cmd = self._probe(g, p, obs.grasp_offset_mm)
         else:
@@ -284,21 +329,6 @@ class CadetController:
         return mu_J, var_J
 
     # ---------------------------------------------------------------- actions
-    def _initial_probe(self, offset: Array) -> Array:
-        """A bounded probe of magnitude ε_probe (Algorithm 1, line 4).
-
-        Probes come in opposite pairs (d, −d) with d uniform on the sphere, so
-        the grasper returns to the grasp start after every pair and the N_0
-        actions span every direction (A_n is identifiable).
-        """
-        k = self._n_initial
-        self._n_initial += 1
-        if self._initial_dir is None or k % 2 == 0:
-            d = self.rng.normal(size=self.m)
-            self._initial_dir = d / np.linalg.norm(d)
-            return self.config.probe_magnitude_mm * self._initial_dir
-        return -self.config.probe_magnitude_mm * self._initial_dir
-
     def _task_jacobian(self, g: Array) -> tuple[Array, float]:
         """M_t = w_t μ_t(g_t) Ĵ_g,t (eq. qp) and the weight w_t used.
 
@@ -329,7 +359,7 @@ class CadetController:
         # under the linear response model, opposite displacement)
         if np.any(np.abs(np.asarray(offset) + u) > self.config.workspace_mm):
             u = -u
-        self.n_settle = 0
+        self.settlement.reset()  # a probe cycle breaks the consecutive run
         self.probes += 1
         return self._emit(u, KIND_PROBE, p, status=self.config.policy, score=choice.score)
 
@@ -350,14 +380,7 @@ class CadetController:
         )
         res = self.planner.solve(problem)
         u = np.asarray(res.u0, dtype=float)
-        e = shape_error(p, self.p_desired)
-        c = self.config
-        if e <= c.settle_error_mm and float(np.linalg.norm(u)) <= c.settle_command_mm:
-            self.n_settle += 1
-        else:
-            self.n_settle = 0
-        if self.n_settle >= c.settle_cycles:
-            self.settled = True
+        if self.settlement.update(shape_error(p, self.p_desired), u):
             return self._emit(np.zeros(self.m), KIND_HOLD, p, status="settled", backend=res.backend)
         return self._emit(u, KIND_TASK, p, status=str(res.status), backend=res.backend, weight=w)
 

@@ -32,8 +32,16 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cadet_ppl.config import CadetConfig
-from cadet_ppl.controller import KIND_HOLD, KIND_PROBE, KIND_TASK, Command
-from cadet_ppl.metrics import shape_error
+from cadet_ppl.controller import (
+    KIND_HOLD,
+    KIND_PROBE,
+    KIND_TASK,
+    Command,
+    InitialProbes,
+    trial_rng,
+    validate_task,
+)
+from cadet_ppl.metrics import Settlement, shape_error
 from cadet_ppl.plant import Observation
 
 Array = NDArray[np.float64]
@@ -93,30 +101,25 @@ class BaselineController:
         u_max_mm: float | None = None,
         seed: int = 0,
     ) -> None:
-        p_desired = np.asarray(p_desired, dtype=float)
-        if p_desired.shape != (n_p,) or not np.all(np.isfinite(p_desired)):
-            raise ValueError(f"p_desired: expected a finite array of shape ({n_p},)")
-        if m < 1:
-            raise ValueError(f"m={m}: expected an action dimension >= 1")
-        umax = config.u_max_mm if u_max_mm is None else min(config.u_max_mm, float(u_max_mm))
-        if not (umax > 0 and math.isfinite(umax)):
-            raise ValueError(f"u_max_mm={u_max_mm!r}: expected a finite number > 0")
+        self.p_desired, self.u_max = validate_task(
+            config, n_p=n_p, m=m, p_desired=p_desired, u_max_mm=u_max_mm, min_m=1
+        )
         self.config = config
         self.n_g, self.n_p, self.m = int(n_g), int(n_p), int(m)
-        self.p_desired = p_desired
-        self.u_max = float(umax)
-        # the same stream (and so the same exploratory moves) as CadetController
-        self.rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0xCADE7]))
-        self.settled = False
+        # the same stream, so the same exploratory moves, as CadetController
+        self.initial_probes = InitialProbes(trial_rng(seed), self.m, config.probe_magnitude_mm)
+        self.settlement = Settlement.from_config(config)
         self.probes = 0  # no information-guided probes (only the N_0 shared ones)
         self.initialised = False
         self.cycle = 0
-        self.n_settle = 0
         self.samples: list[Sample] = []
         self._prev: Observation | None = None
         self._last_u = np.zeros(self.m)
-        self._dir: Array | None = None
-        self._n_explore = 0
+
+    @property
+    def settled(self) -> bool:
+        """True once eq. (settlement_condition) held N_s cycles (then it holds)."""
+        return self.settlement.settled
 
     # ------------------------------------------------------------- interface
     def initialise(self, samples: list[Sample]) -> None:  # pragma: no cover - abstract
@@ -161,7 +164,7 @@ class BaselineController:
         if self.settled:
             cmd = self._emit(np.zeros(self.m), KIND_HOLD, p, "settled")
         elif not self.initialised:
-            cmd = self._emit(self._exploratory_move(), KIND_PROBE, p, "initial")
+            cmd = self._emit(self.initial_probes.next(), KIND_PROBE, p, "initial")
         else:
             cmd = self._task(g, p, offset)
         self._last_u = cmd.u.copy()
@@ -176,30 +179,13 @@ class BaselineController:
             self.initialise(list(self.samples))
             self.initialised = True
 
-    def _exploratory_move(self) -> Array:
-        """CADeT's initial probe sequence (Algorithm 1, line 4): pairs (d, −d)."""
-        k = self._n_explore
-        self._n_explore += 1
-        if self._dir is None or k % 2 == 0:
-            d = self.rng.normal(size=self.m)
-            self._dir = d / np.linalg.norm(d)
-            return self.config.probe_magnitude_mm * self._dir
-        return -self.config.probe_magnitude_mm * self._dir
-
     def _task(self, g: Array, p: Array, offset: Array) -> Command:
         """Bounded task command and the settlement test (eq. settlement_condition)."""
         u = np.asarray(self.control(g, p, offset), dtype=float)
         if not np.all(np.isfinite(u)):
             return self._emit(np.zeros(self.m), KIND_HOLD, p, "nonfinite_command")
         u = keep_in_workspace(saturate(u, self.u_max), offset, self.config.workspace_mm)
-        c = self.config
-        e = float(shape_error(p, self.p_desired))
-        if e <= c.settle_error_mm and float(np.linalg.norm(u)) <= c.settle_command_mm:
-            self.n_settle += 1
-        else:
-            self.n_settle = 0
-        if self.n_settle >= c.settle_cycles:
-            self.settled = True
+        if self.settlement.update(float(shape_error(p, self.p_desired)), u):
             return self._emit(np.zeros(self.m), KIND_HOLD, p, "settled")
         return self._emit(u, KIND_TASK, p, self.name)
 
