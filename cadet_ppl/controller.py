@@ -380,7 +380,7 @@ class CadetController:
         )
         res = self.planner.solve(problem)
         u = np.asarray(res.u0, dtype=float)
-        if self.settlement.update(shape_error(p, self.p_desired), u):
+        if self.settlement.update(float(shape_error(p, self.p_desired)), u):
             return self._emit(np.zeros(self.m), KIND_HOLD, p, status="settled", backend=res.backend)
         return self._emit(u, KIND_TASK, p, status=str(res.status), backend=res.backend, weight=w)
 
