@@ -311,6 +311,7 @@ class AdhesionJacobianGP:
         self._age = np.empty(0, dtype=np.int64)
         self._n_added = 0
         self._dirty = True
+        self._last_query: tuple[bytes, tuple[Array, Array]] | None = None
         self._torch_model: Any = None
 
     @property
@@ -440,6 +441,7 @@ class AdhesionJacobianGP:
         self._alpha = self._Linv.T @ (self._Linv @ self._Y)  # K⁻¹ Y, (N, n_p·n_g)
         self._half_inv_l2 = 0.5 / hp.lengthscale**2
         self._dirty = False
+        self._last_query = None
 
     def predict(self, g: Array, *, backend: str | None = None) -> tuple[Array, Array]:
         """Posterior mean μ_t(g) and element variances σ²_ij,t(g) (eq. gp_posterior).
@@ -470,12 +472,20 @@ class AdhesionJacobianGP:
             return self._predict_gpytorch(g)
         if self._dirty:
             self._factorise()
+        key = g.tobytes()
+        if self._last_query is not None and self._last_query[0] == key:
+            mean, var_arr = self._last_query[1]
+            return mean.copy(), var_arr.copy()
         d = self._X - g
         k = hp.outputscale * np.exp(-self._half_inv_l2 * np.einsum("ij,ij->i", d, d))
         mean = (k @ self._alpha).reshape(shape)
         v = self._Linv @ k
         var = max(hp.outputscale - float(v @ v), 0.0)
-        return mean, np.full(shape, var)
+        out = (mean, np.full(shape, var))
+        # the controller asks for the same g twice per cycle (its digest of the
+        # last response, then its next command): answer the repeat from here
+        self._last_query = (key, out)
+        return out[0].copy(), out[1].copy()
 
     def predictive_cov(self, g: Array, dg: Array, *, full: bool = False) -> Array:
         """Σ^GP_p,t = Cov[J_adh(g) Δg | D_t] (eq. L=1).

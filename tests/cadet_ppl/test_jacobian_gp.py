@@ -326,3 +326,17 @@ def test_noise_only_window_gives_no_training_point() -> None:
     for _ in range(15):
         gp_plain.add_pair(np.zeros(12), rng.normal(0, 0.14, 12), rng.normal(0, 0.14, 8))
     assert gp_plain.n_train == 6  # the paper's plain pseudo-inverse is still reachable
+
+
+def test_repeated_query_is_served_from_cache_and_invalidated_by_data() -> None:
+    rng = np.random.default_rng(5)
+    gp = AdhesionJacobianGP(4, 2, min_pairs=1, pinv_atol=0.0)
+    gp.add_pair(np.zeros(4), rng.normal(size=4), rng.normal(size=2))
+    g = rng.normal(size=4)
+    a = gp.predict(g)
+    a[0][:] = 99.0  # callers may scribble on what they get back
+    b = gp.predict(g)
+    assert not np.any(b[0] == 99.0)
+    gp.add_pair(np.ones(4), rng.normal(size=4), rng.normal(size=2))
+    c = gp.predict(g)
+    assert not np.allclose(c[0], b[0])
