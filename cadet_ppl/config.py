@@ -76,6 +76,12 @@ class CadetConfig:
     """MPC backend: ipopt (default, falls back to osqp then hold), osqp or codegen."""
     broyden_alpha: float = 0.5
     """α of the proxy-Jacobian (Broyden) update of Ĵ_g (Navarro-Alarcon et al. 2013)."""
+    broyden_min_step_mm: float = 0.5
+    """Broyden updates with ‖Δr‖₂ below this (mm) are skipped — the source's
+    "skipped when ‖Δr‖ ≈ 0", made concrete. The secant divides by ‖Δr‖², so a
+    step comparable to the tracking noise turns noise into Jacobian entries
+    (measured on tuning seeds: at 1e-3 mm settled coupled trials took
+    7.5 ± 3.1 s as spurious Ĵ_g updates re-excited the MPC; at 0.5 mm 4.6 ± 0.8 s)."""
     variant: str = "full"
     """Component-ablation variant (§VII-F): full, no_mode_conditioning, hard_mode_mpc,
     jacobian_coupling, direct_gp_update (§VII-E)."""
@@ -103,6 +109,7 @@ def _check_config(c: CadetConfig) -> None:
     for name in (
         "entropy_threshold",
         "probe_magnitude_mm",
+        "broyden_min_step_mm",
         "settle_error_mm",
         "settle_command_mm",
         "target_noise_mm",

@@ -307,10 +307,16 @@ class CadetController:
             policy="eig" if self.config.policy == "none" else self.config.policy,
             rng=self.rng,
         )
-        self.proxy_jacobian = BroydenJacobian(proxy.A_n, alpha=self.config.broyden_alpha)
+        self.proxy_jacobian = BroydenJacobian(
+            proxy.A_n,
+            alpha=self.config.broyden_alpha,
+            min_step=self.config.broyden_min_step_mm,
+        )
         if self.config.variant == "jacobian_coupling":
             self.adhesion_jacobian = BroydenJacobian(
-                np.zeros((self.n_p, self.n_g)), alpha=self.config.broyden_alpha
+                np.zeros((self.n_p, self.n_g)),
+                alpha=self.config.broyden_alpha,
+                min_step=self.config.broyden_min_step_mm,
             )
         for u, dg, dp, g_prev in self.buffer:
             mu_J, var_J = self._coupling(g_prev)

@@ -78,7 +78,9 @@ class GPWRMController(BaselineController):
         self.coords = np.ravel(np.column_stack([2 * pts, 2 * pts + 1]))
         dws = dgs[:, self.coords]
         self.jacobian_w = BroydenJacobian(
-            least_squares_jacobian(us, dws), alpha=self.config.broyden_alpha
+            least_squares_jacobian(us, dws),
+            alpha=self.config.broyden_alpha,
+            min_step=self.config.broyden_min_step_mm,
         )
         mean_w = max(float(np.mean(np.linalg.norm(dws, axis=1))), 1e-3)
         mean_p = float(np.mean(np.linalg.norm(dps, axis=1)))

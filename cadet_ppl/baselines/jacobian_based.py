@@ -60,7 +60,9 @@ class JacobianBasedController(BaselineController):
         us = np.array([s[0] for s in samples])
         dps = np.array([s[2] for s in samples])
         self.jacobian = BroydenJacobian(
-            least_squares_jacobian(us, dps), alpha=self.config.broyden_alpha
+            least_squares_jacobian(us, dps),
+            alpha=self.config.broyden_alpha,
+            min_step=self.config.broyden_min_step_mm,
         )
 
     def observe(self, sample: Sample) -> None:
