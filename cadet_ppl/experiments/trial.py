@@ -211,7 +211,14 @@ def summarise(
     conv = float(below[0] * period) if below.size else None
     err = cols["error"]
     dtr = cols["dtr"]
-    task = cols["kind"] == KINDS.index("task")
+    # average DTR (§VII-G): α over the responses to task commands that actually
+    # move the grasper (‖u‖ > ε_u). Responses to smaller commands carry breathing
+    # and noise, not transmission, and α (a ratio) explodes there. Same rule for
+    # every controller. Row t's ``dtr`` is the plant's response to row t−1's u.
+    moving = np.linalg.norm(cols["u"], axis=1) > spec.config.settle_command_mm
+    task_cmd = (cols["kind"] == KINDS.index("task")) & moving
+    task = np.zeros_like(task_cmd)
+    task[1:] = task_cmd[:-1]
     return {
         "scenario": spec.scenario,
         "seed": spec.seed,
