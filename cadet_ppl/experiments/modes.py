@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from cadet_ppl.config import POLICIES, CadetConfig
+from cadet_ppl.config import POLICIES, CadetConfig, load_config
 from cadet_ppl.experiments.report import (
     fmt_ms,
     fmt_pair,
@@ -132,6 +132,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--policy", nargs="+", default=["eig"], choices=POLICIES)
     ap.add_argument("--lambda-b", nargs="+", type=float, default=[0.4])
     ap.add_argument("--scenario", default="pancreas")
+    ap.add_argument(
+        "--config", default=None, help="controller TOML ([controller] table) over the defaults"
+    )
     ap.add_argument("--max-cycles", type=int, default=None)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--executor", default="local", choices=("local", "ray"))
@@ -152,7 +155,8 @@ def run(args: argparse.Namespace, base: CadetConfig | None = None) -> dict[str, 
     import sim2d
 
     sim2d.load_scenario(args.scenario)  # fail before any file is written
-    base = base or CadetConfig()
+    if base is None:
+        base = load_config(args.config) if getattr(args, "config", None) else CadetConfig()
     out = Path(args.out)
     suites: dict[str, Any] = {}
     per_trial: dict[str, list[dict[str, Any]]] = {}

@@ -80,6 +80,7 @@ def test_results_identical_on_ray():
         (["--scenario", "liver"], "liver"),
         (["--lambda-b", "1.5"], "lambda-b"),
         (["--trials-per-mode", "0"], "trials-per-mode"),
+        (["--config", "/nonexistent/c.toml"], "cannot read"),
     ],
 )
 def test_bad_input_exits_nonzero_and_writes_nothing(tmp_path, capsys, argv, needle):
