@@ -19,7 +19,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument(
         "--scenario",
         default="pancreas",
-        help="pancreas | mesentery | PATH.toml (default: pancreas)",
+        help="pancreas | pancreas_hard | mesentery | PATH.toml (default: pancreas)",
     )
     ap.add_argument(
         "--mode",
