@@ -162,13 +162,23 @@ class CalibrationResult:
     def __getitem__(self, name: str) -> ParameterSummary:
         return self.params[name]
 
-    def config_fragment(self) -> dict[str, float]:
-        """The ``[controller]`` values: posterior means (ε clipped below 0.5)."""
-        return {
+    def config_fragment(self, entropy_threshold: float = 0.25) -> dict[str, float]:
+        """The ``[controller]`` values: posterior means (ε clipped below 0.5).
+
+        ε is left out when the sticky predict step alone would keep the belief's
+        entropy above half of H_th (:func:`switch_entropy_floor`): the controller
+        would then probe on almost every cycle. Measured on ``pancreas_hard``: a
+        calibrated ε = 0.05 (floor 0.24 nat against H_th = 0.25) made CADeT probe
+        149 times per trial and the no-probing variant call every trial Decoupled.
+        """
+        frag = {
             "lambda_b": float(self["lambda_b"].mean),
             "target_noise_mm": float(self["target_noise_mm"].mean),
-            "transition_epsilon": float(min(self["switch_prob"].mean, MAX_EPSILON)),
         }
+        eps = float(min(self["switch_prob"].mean, MAX_EPSILON))
+        if switch_entropy_floor(eps) < 0.5 * entropy_threshold:
+            frag["transition_epsilon"] = eps
+        return frag
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -372,6 +382,14 @@ def format_report(
     return "\n".join(lines)
 
 
+def switch_entropy_floor(eps: float) -> float:
+    """H([1−ε, ε/2, ε/2]) (nat): the belief entropy one sticky predict step leaves
+    from a certain belief, i.e. the floor uninformative cycles settle at."""
+    if eps <= 0.0:
+        return 0.0
+    return float(-(1.0 - eps) * math.log1p(-eps) - eps * math.log(eps / 2.0))
+
+
 def write_fragment(path: Path, result: CalibrationResult, sources: Sequence[str]) -> None:
     """Write the ``[controller]`` TOML fragment atomically (temporary file, then rename)."""
     import tomli_w
@@ -382,6 +400,12 @@ def write_fragment(path: Path, result: CalibrationResult, sources: Sequence[str]
     for k in PARAMS:
         s = result[k]
         comment.append(f"# {k}: mean {s.mean:.5g}, 90% interval [{s.lo:.5g}, {s.hi:.5g}]")
+    if "transition_epsilon" not in result.config_fragment():
+        eps = result["switch_prob"].mean
+        comment.append(
+            f"# transition_epsilon left out: ε = {eps:.3g} alone keeps H(b) >= "
+            f"{switch_entropy_floor(eps):.3f} nat, too close to H_th = 0.25 (constant probing)"
+        )
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp")
     tmp.write_text("\n".join(comment) + "\n" + body)

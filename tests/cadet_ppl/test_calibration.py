@@ -109,8 +109,20 @@ def test_cli_writes_loadable_config_fragment(tmp_path, blocked_log, tiny_log, ca
     cfg = load_config(out)
     assert 0.2 < cfg.lambda_b < 0.4
     assert 0.3 < cfg.target_noise_mm < 0.7
-    assert 0.0 < cfg.transition_epsilon < 0.5
+    text = out.read_text()
+    if "transition_epsilon left out" in text:
+        assert cfg.transition_epsilon == 0.0
+    else:
+        assert 0.0 < cfg.transition_epsilon < 0.5
+        assert cal.switch_entropy_floor(cfg.transition_epsilon) < 0.125
     assert "paper's fixed λ_b = 0.4" in capsys.readouterr().out
+
+
+def test_switch_entropy_floor():
+    assert cal.switch_entropy_floor(0.0) == 0.0
+    assert cal.switch_entropy_floor(0.05) == pytest.approx(0.2332, abs=1e-3)
+    p = np.array([0.98, 0.01, 0.01])
+    assert cal.switch_entropy_floor(0.02) == pytest.approx(float(-(p * np.log(p)).sum()))
 
 
 @pytest.mark.parametrize("case", ["missing", "empty", "short"])
