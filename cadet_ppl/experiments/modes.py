@@ -130,7 +130,13 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--trials-per-mode", type=int, default=50)
     ap.add_argument("--seed-offset", type=int, default=0)
     ap.add_argument("--policy", nargs="+", default=["eig"], choices=POLICIES)
-    ap.add_argument("--lambda-b", nargs="+", type=float, default=[0.4])
+    ap.add_argument(
+        "--lambda-b",
+        nargs="+",
+        type=float,
+        default=None,
+        help="λ_b values to sweep (default: the config's, 0.4 unless --config sets it)",
+    )
     ap.add_argument("--scenario", default="pancreas")
     ap.add_argument(
         "--config", default=None, help="controller TOML ([controller] table) over the defaults"
@@ -149,7 +155,7 @@ def run(args: argparse.Namespace, base: CadetConfig | None = None) -> dict[str, 
     """Run every (policy, λ_b) suite; write summaries, CSVs and report.md."""
     if args.trials_per_mode < 1:
         raise ValueError(f"--trials-per-mode={args.trials_per_mode}: expected an integer >= 1")
-    for lb in args.lambda_b:
+    for lb in args.lambda_b or ():
         if not 0 < lb < 1:
             raise ValueError(f"--lambda-b {lb}: expected a number in (0, 1)")
     import sim2d
@@ -157,11 +163,12 @@ def run(args: argparse.Namespace, base: CadetConfig | None = None) -> dict[str, 
     sim2d.load_scenario(args.scenario)  # fail before any file is written
     if base is None:
         base = load_config(args.config) if getattr(args, "config", None) else CadetConfig()
+    lambdas = list(args.lambda_b) if args.lambda_b else [base.lambda_b]
     out = Path(args.out)
     suites: dict[str, Any] = {}
     per_trial: dict[str, list[dict[str, Any]]] = {}
     for policy in args.policy:
-        for lb in args.lambda_b:
+        for lb in lambdas:
             cfg = base.replace(policy=policy, lambda_b=lb)
             tag = f"{policy}_lb{lb:g}"
             t0 = time.perf_counter()

@@ -98,3 +98,27 @@ class _nullcontext:
 
     def __exit__(self, *exc):
         return False
+
+
+def test_config_lambda_b_is_used_when_no_sweep_is_given(tmp_path):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text("[controller]\nlambda_b = 0.6\nplanner = 'osqp'\n")
+    out = tmp_path / "m"
+    argv = [
+        "eval",
+        "modes",
+        "--trials-per-mode",
+        "1",
+        "--config",
+        str(cfg),
+        "--out",
+        str(out),
+        "--workers",
+        "1",
+        "--no-progress",
+        "--max-cycles",
+        "25",
+    ]
+    assert main(argv) == 0
+    s = json.loads((out / "eig_lb0.6" / "summary.json").read_text())
+    assert s["lambda_b"] == 0.6
