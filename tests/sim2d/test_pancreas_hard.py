@@ -23,32 +23,7 @@ import numpy as np
 import pytest
 
 from sim2d import load_scenario, make_env, sample_trial
-
-
-def initial_probes(env, rng, n: int = 10):
-    """n random probes of 3–5 mm from rest, in (d, -d) pairs (as in test_signatures)."""
-    _, info = env.reset(seed=env.setup.seed)
-    U, DG, dtr, engaged = [], [], [], []
-    for k in range(n):
-        if k % 2 == 0:
-            d = rng.normal(size=2)
-            u = d / np.linalg.norm(d) * rng.uniform(3.0, 5.0)
-        else:
-            u = -U[-1]
-        g0 = info["proxy_features_true"]
-        _, _, _, _, info = env.step(u)
-        U.append(u)
-        DG.append(info["proxy_features_true"] - g0)
-        dtr.append(info["dtr"])
-        engaged.append(info["engaged"])
-    return np.array(U), np.array(DG), np.array(dtr), np.array(engaged), info
-
-
-def fit(U, DG):
-    """Least-squares Δg ≈ A u and its R² (as in test_signatures)."""
-    A = np.linalg.lstsq(U, DG, rcond=None)[0]
-    r2 = 1.0 - ((DG - U @ A) ** 2).sum() / ((DG - DG.mean(axis=0)) ** 2).sum()
-    return A, float(r2)
+from sim2d.signatures import fit_linear_response, probe_from_rest
 
 
 NAME = "pancreas_hard"
@@ -71,7 +46,7 @@ def test_perception_and_disturbance_premises() -> None:
 @pytest.mark.parametrize("seed", SEEDS)
 def test_decoupled_premise(seed: int) -> None:
     env = make_env(NAME, mode="decoupled", seed=seed)
-    _, _, dtr, _, info = initial_probes(env, np.random.default_rng(seed))
+    _, _, dtr, _, info = probe_from_rest(env, np.random.default_rng(seed))
     assert info["mode"] == "decoupled"
     assert dtr.mean() < 0.02, dtr
 
@@ -81,20 +56,20 @@ def test_coupled_premise(seed: int) -> None:
     env = make_env(NAME, mode="coupled", seed=seed)
     _, info0 = env.reset(seed=seed)
     assert info0["shape_error_mm"] >= 8.0  # initial shape error
-    U, DG, dtr, engaged, info = initial_probes(env, np.random.default_rng(seed))
+    U, DG, dtr, engaged, info = probe_from_rest(env, np.random.default_rng(seed))
     assert info["mode"] == "coupled" and not engaged.any()
     assert 0.15 <= dtr.min() and dtr.max() <= 0.35, dtr
-    assert fit(U, DG)[1] >= 0.98
+    assert fit_linear_response(U, DG)[1] >= 0.98
 
 
 @pytest.mark.parametrize("seed", SEEDS)
 def test_blocked_premise(seed: int) -> None:
     env = make_env(NAME, mode="blocked", seed=seed)
     rng = np.random.default_rng(seed)
-    U, DG, dtr, engaged, info = initial_probes(env, rng)
+    U, DG, dtr, engaged, info = probe_from_rest(env, rng)
     assert not engaged.any(), "the obstacle must not be engaged during the N_0 probes"
     assert info["mode"] == "coupled" and 0.15 <= dtr.min()
-    A, r2 = fit(U, DG)
+    A, r2 = fit_linear_response(U, DG)
     assert r2 >= 0.98
     goal = env.setup.desired_grasp_offset_mm
     for _ in range(20):  # task motion towards the grasper offset that produces p_d

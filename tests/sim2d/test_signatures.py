@@ -10,62 +10,37 @@ import numpy as np
 import pytest
 
 from sim2d import make_env
+from sim2d.signatures import fit_linear_response, probe_from_rest
 
 SEEDS = range(4)
-
-
-def initial_probes(env, rng, n: int = 10):
-    """n random probes of 3–5 mm from rest, in (d, -d) pairs like the controller's N_0."""
-    _, info = env.reset(seed=env.setup.seed)
-    U, DG, dtr, engaged = [], [], [], []
-    for k in range(n):
-        if k % 2 == 0:
-            d = rng.normal(size=2)
-            u = d / np.linalg.norm(d) * rng.uniform(3.0, 5.0)
-        else:
-            u = -U[-1]
-        g0 = info["proxy_features_true"]
-        _, _, _, _, info = env.step(u)
-        U.append(u)
-        DG.append(info["proxy_features_true"] - g0)
-        dtr.append(info["dtr"])
-        engaged.append(info["engaged"])
-    return np.array(U), np.array(DG), np.array(dtr), np.array(engaged), info
-
-
-def fit(U, DG):
-    """Least-squares Δg ≈ A u (A is n_g × 2 here stored transposed) and its R²."""
-    A = np.linalg.lstsq(U, DG, rcond=None)[0]
-    r2 = 1.0 - ((DG - U @ A) ** 2).sum() / ((DG - DG.mean(axis=0)) ** 2).sum()
-    return A, float(r2)
 
 
 @pytest.mark.parametrize("seed", SEEDS)
 def test_decoupled_signature(seed: int) -> None:
     env = make_env("pancreas", mode="decoupled", seed=seed)
-    U, DG, dtr, _, info = initial_probes(env, np.random.default_rng(seed))
+    U, DG, dtr, _, info = probe_from_rest(env, np.random.default_rng(seed))
     assert info["mode"] == "decoupled" and info["adhesion_intact"] == 0
     assert dtr.max() < 0.01, dtr
-    assert fit(U, DG)[1] >= 0.98
+    assert fit_linear_response(U, DG)[1] >= 0.98
 
 
 @pytest.mark.parametrize("seed", SEEDS)
 def test_coupled_signature(seed: int) -> None:
     env = make_env("pancreas", mode="coupled", seed=seed)
-    U, DG, dtr, engaged, info = initial_probes(env, np.random.default_rng(seed))
+    U, DG, dtr, engaged, info = probe_from_rest(env, np.random.default_rng(seed))
     assert info["mode"] == "coupled" and not engaged.any()
     assert dtr.min() >= 0.08, dtr
-    assert fit(U, DG)[1] >= 0.98
+    assert fit_linear_response(U, DG)[1] >= 0.98
 
 
 @pytest.mark.parametrize("seed", SEEDS)
 def test_blocked_signature(seed: int) -> None:
     env = make_env("pancreas", mode="blocked", seed=seed)
     rng = np.random.default_rng(seed)
-    U, DG, dtr, engaged, info = initial_probes(env, rng)
+    U, DG, dtr, engaged, info = probe_from_rest(env, rng)
     assert not engaged.any(), "the obstacle must not be engaged during the N_0 probes"
     assert info["mode"] == "coupled" and dtr.min() >= 0.08
-    A, r2 = fit(U, DG)
+    A, r2 = fit_linear_response(U, DG)
     assert r2 >= 0.98
     # task motion towards the grasper offset that produces p_d
     goal = env.setup.desired_grasp_offset_mm
@@ -103,5 +78,5 @@ def test_mesentery_transmits_less() -> None:
     dtrs = {}
     for name in ("pancreas", "mesentery"):
         env = make_env(name, mode="coupled", seed=0)
-        dtrs[name] = initial_probes(env, np.random.default_rng(0))[2].mean()
+        dtrs[name] = probe_from_rest(env, np.random.default_rng(0))[2].mean()
     assert 0.08 <= dtrs["mesentery"] < dtrs["pancreas"]
