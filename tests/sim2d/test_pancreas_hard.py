@@ -25,7 +25,6 @@ import pytest
 from sim2d import load_scenario, make_env, sample_trial
 from sim2d.signatures import fit_linear_response, probe_from_rest
 
-
 NAME = "pancreas_hard"
 SEEDS = (10000, 10007, 10013)
 
