@@ -64,10 +64,31 @@ class CadetConfig:
     paper's local persistence without a transition model. Departure when > 0."""
     target_noise_mm: float = 0.3
     """sqrt of the diagonal of R_noise (mm): effective target-response noise (eq. L=0)."""
+    target_noise_source: str = "initial_probes"
+    """Where R_noise comes from: "config" (``target_noise_mm``, fixed: the paper's
+    form) or "initial_probes" (estimated, like Σ_n, from the N_0 initial responses:
+    the pooled residual variance of a least-squares fit Δp ≈ B u, floored at
+    ``target_noise_floor_mm``). Departure (the default): the paper gives R_noise no
+    value; a fixed 0.3 mm under-stated pancreas_hard's ≈0.57 mm effective noise and
+    made Coupled trials drift to Decoupled once motion was small."""
+    target_noise_floor_mm: float = 0.05
+    """Lower bound (mm) on an estimated R_noise standard deviation."""
+    belief_min_action_mm: float = 0.6
+    """Responses to actions with ‖u‖₂ below this (mm; default ε_u) do not update the
+    mode belief. 0 is the paper's update on every cycle. Departure (the default): by
+    Proposition 1 such near-passive responses carry almost no mode information,
+    while breathing and the noise in the measured Δg (which eq. L=1 treats as
+    exact) bias them towards Decoupled; on pancreas_hard tuning seeds Coupled
+    trials ended Coupled 65 % → 100 % of the time."""
     horizon: int = 10
     """T: MPC prediction horizon (eq. qp)."""
-    control_weight: float = 0.05
-    """r in R = r·I of the MPC (eq. qp); Q = I."""
+    control_weight: float = 5.0
+    """r in R = r·I of the MPC (eq. qp); Q = I. The paper gives no value. 5.0 was
+    chosen on tuning seeds (≥ 10000) of both pancreas scenes: with T = 10 the MPC is
+    nearly deadbeat for small r and, near the goal, turned tracking noise into
+    commands above ε_u, so noisy trials never settled (pancreas_hard, coupled,
+    20 tuning seeds: 0.05 → 27/30 settled, 10.8 s; 5.0 → 20/20, 4.4 s; pancreas
+    unchanged at 4.1–4.3 s). Far from the goal the command saturates either way."""
     u_max_mm: float = 5.0
     """Per-cycle command bound |u_k|_inf (mm). Beyond the paper (its QP is unconstrained)."""
     workspace_mm: float = 40.0
@@ -97,6 +118,28 @@ class CadetConfig:
     def __post_init__(self) -> None:
         _check_config(self)
 
+    @classmethod
+    def paper(cls, **changes: Any) -> CadetConfig:
+        """The paper's literal Algorithm 1 where a default departs from it.
+
+        Undoes the departures that are configuration fields: R_noise fixed
+        (``target_noise_source="config"``), a belief update on every cycle
+        (``belief_min_action_mm=0``), responses attributed to the commanded u_t
+        and Broyden updates skipped only when ‖Δr‖ ≈ 0 (1e-3 mm). The paper gives
+        no MPC weights, so ``control_weight`` keeps its default. The departures
+        that are not fields (Σ_n shrinkage, ``pinv_atol``, bounds, the belief's
+        probability floor) are listed in the README. Same file form:
+        ``examples/paper.toml``.
+        """
+        literal: dict[str, Any] = dict(
+            target_noise_source="config",
+            belief_min_action_mm=0.0,
+            response_action="commanded",
+            broyden_min_step_mm=1e-3,
+        )
+        literal.update(changes)
+        return cls(**literal)
+
     def replace(self, **changes: Any) -> CadetConfig:
         """A copy with ``changes`` applied (validated)."""
         return dataclasses.replace(self, **changes)
@@ -113,6 +156,7 @@ def _check_config(c: CadetConfig) -> None:
         "settle_error_mm",
         "settle_command_mm",
         "target_noise_mm",
+        "target_noise_floor_mm",
         "control_weight",
         "u_max_mm",
         "workspace_mm",
@@ -150,6 +194,11 @@ def _check_config(c: CadetConfig) -> None:
         raise bad("response_action", "'applied' or 'commanded'")
     if c.variant not in VARIANTS:
         raise bad("variant", f"one of {', '.join(VARIANTS)}")
+    if c.target_noise_source not in ("config", "initial_probes"):
+        raise bad("target_noise_source", "'config' or 'initial_probes'")
+    v = c.belief_min_action_mm
+    if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v) or v < 0:
+        raise bad("belief_min_action_mm", "a finite number >= 0")
 
 
 def config_from_mapping(data: dict[str, Any], *, source: str = "config") -> CadetConfig:

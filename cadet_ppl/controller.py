@@ -43,7 +43,7 @@ from cadet_ppl.metrics import Settlement, shape_error
 from cadet_ppl.plant import Observation
 from cadet_ppl.probing import Prober
 from cadet_ppl.proxy_jacobian import BroydenJacobian
-from cadet_ppl.proxy_response import fit_proxy_response
+from cadet_ppl.proxy_response import estimate_target_noise, fit_proxy_response
 
 Array = NDArray[np.float64]
 KIND_PROBE, KIND_TASK, KIND_HOLD = "probe", "task", "hold"
@@ -267,7 +267,8 @@ class CadetController:
                 self._initialise_from_buffer()
             return
         mu_J, var_J = self._coupling(g_prev)
-        self.belief.update(u, dg, dp, mu_J, var_J)
+        if float(np.linalg.norm(u)) >= self.config.belief_min_action_mm:
+            self.belief.update(u, dg, dp, mu_J, var_J)
         self._admit(self.belief.probs[1], g_prev, dg, dp)
 
     def _admit(self, b1: float, g_prev: Array, dg: Array, dp: Array) -> None:
@@ -298,6 +299,9 @@ class CadetController:
             self.buffer.clear()
             self.fit_failures.append(str(exc))
             return
+        if self.config.target_noise_source == "initial_probes":
+            dps = np.array([b[2] for b in self.buffer])
+            self.R = estimate_target_noise(us, dps, self.config.target_noise_floor_mm)
         self.likelihood = CompiledLikelihood(proxy, self.R)
         self.belief.set_likelihood(self.likelihood)
         self.prober = Prober(

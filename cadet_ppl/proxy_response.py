@@ -20,10 +20,11 @@ variance_floor=0.0)`` raises if that covariance is singular).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 Array = NDArray[np.float64]
 
@@ -176,3 +177,35 @@ def fit_proxy_response(
         shrinkage=intensity,
         n_pairs=n,
     )
+
+
+def estimate_target_noise(us: ArrayLike, dps: ArrayLike, floor_mm: float) -> Array:
+    """R_noise estimated from the N_0 initial responses (``target_noise_source="initial_probes"``).
+
+    Fits Δp ≈ B u by least squares over the buffered (u_k, Δp_k) — whatever the
+    mode, the target's response to the small initial probes is locally linear in
+    u (zero when Decoupled) — and returns σ̂² I with σ̂² the pooled residual
+    variance, σ̂² = ‖ΔP − U Bᵀ‖²_F / (n_p (N − m)), floored at ``floor_mm``².
+    The residual is what eq. (L=0) calls the effective target-response noise:
+    tracking noise of both frames plus physiological motion.
+
+    Args: ``us`` (N, m) actions, ``dps`` (N, n_p) target responses, N > m.
+    Returns: (n_p, n_p) isotropic covariance (mm²).
+    """
+    U = np.asarray(us, dtype=float)
+    P = np.asarray(dps, dtype=float)
+    if U.ndim != 2 or P.ndim != 2 or U.shape[0] != P.shape[0]:
+        raise ValueError(
+            f"us, dps: expected (N, m) and (N, n_p) arrays with the same N, got {U.shape}, {P.shape}"
+        )
+    n, m = U.shape
+    if n <= m:
+        raise ValueError(f"us: need more responses than action dimensions, got N={n}, m={m}")
+    if not (np.all(np.isfinite(U)) and np.all(np.isfinite(P))):
+        raise ValueError("us, dps: expected finite values")
+    if not (math.isfinite(floor_mm) and floor_mm > 0):
+        raise ValueError(f"floor_mm={floor_mm!r}: expected a finite number > 0 (mm)")
+    B, *_ = np.linalg.lstsq(U, P, rcond=None)
+    resid = P - U @ B
+    var = float(np.sum(resid * resid)) / (P.shape[1] * (n - m))
+    return np.eye(P.shape[1]) * max(var, floor_mm**2)

@@ -31,6 +31,9 @@ def test_paper_defaults():
         ("entropy_threshold", float("nan")),
         ("u_max_mm", -1.0),
         ("planner", "cplex"),
+        ("target_noise_source", "oracle"),
+        ("target_noise_floor_mm", 0.0),
+        ("belief_min_action_mm", -0.1),
     ],
 )
 def test_bad_values_name_the_field(field, value):
@@ -49,3 +52,12 @@ def test_toml_roundtrip_and_errors(tmp_path):
     f.write_text("[controller\nlambda_b = 0.6\n")
     with pytest.raises(ValueError, match="malformed TOML"):
         load_config(f)
+
+
+def test_paper_preset_matches_its_toml():
+    from pathlib import Path
+
+    toml = Path(__file__).resolve().parents[2] / "examples" / "paper.toml"
+    assert load_config(toml) == CadetConfig.paper()
+    assert CadetConfig.paper().belief_min_action_mm == 0.0
+    assert CadetConfig.paper(lambda_b=0.6).lambda_b == 0.6

@@ -94,3 +94,30 @@ def test_refused_commands_do_not_read_as_blocked(attribution, expect_blocked):
     _, rec = run_trial(spec, plant=_RefusingPlant("coupled", 10004))
     went_blocked = bool((rec.columns()["belief"][12:, 2] > 0.5).any())
     assert went_blocked == expect_blocked
+
+
+@pytest.mark.parametrize("source", ["config", "initial_probes"])
+def test_target_noise_source(source):
+    """R_noise: fixed from the config (paper) or estimated from the N_0 responses."""
+    plant = LinearPlant("coupled", 10005, noise_mm=0.4)
+    ctrl = CadetController(
+        CFG.replace(target_noise_source=source), n_g=12, n_p=8, m=2, p_desired=plant.desired_target
+    )
+    obs, _ = plant.reset_plant(10005)
+    for _ in range(11):
+        obs, _ = plant.apply(ctrl.step(obs).u)
+    assert ctrl.q_n == 1
+    sigma = np.sqrt(np.diag(ctrl.R))
+    if source == "config":
+        np.testing.assert_allclose(sigma, 0.1)
+    else:  # Δp differences two noisy frames: effective noise ≈ √2 · 0.4 mm
+        np.testing.assert_allclose(sigma, sigma[0])
+        assert 0.35 < sigma[0] < 0.85
+
+
+def test_belief_ignores_near_passive_responses():
+    """belief_min_action_mm: responses to smaller actions leave the belief alone."""
+    frozen = _run("coupled", 10006, belief_min_action_mm=1e3)[1].columns()["belief"]
+    np.testing.assert_array_equal(frozen[11:], np.repeat(frozen[11:12], len(frozen) - 11, 0))
+    paper = _run("coupled", 10006, belief_min_action_mm=0.0)[1].columns()["belief"]
+    assert np.ptp(paper[11:], axis=0).max() > 0

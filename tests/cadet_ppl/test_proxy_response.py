@@ -85,3 +85,34 @@ def test_bad_inputs():
         ProxyResponse(np.ones((2, 2)), np.eye(3), 0.4)
     with pytest.raises(ValueError, match="A_n: expected a 2-D"):
         ProxyResponse(np.ones(2), np.eye(2), 0.4)
+
+
+def test_target_noise_estimate_recovers_residual_variance_and_floor():
+    from cadet_ppl.proxy_response import estimate_target_noise
+
+    rng = np.random.default_rng(2)
+    u = probes(rng, 3000, 2)
+    B = rng.normal(size=(6, 2))
+    dp = u @ B.T + 0.4 * rng.normal(size=(3000, 6))
+    R = estimate_target_noise(u, dp, floor_mm=0.05)
+    np.testing.assert_allclose(R, np.eye(6) * R[0, 0])
+    assert abs(np.sqrt(R[0, 0]) - 0.4) < 0.01
+    # a noise-free linear response hits the floor, never a singular R
+    R0 = estimate_target_noise(u[:10], u[:10] @ B.T, floor_mm=0.05)
+    np.testing.assert_allclose(R0, np.eye(6) * 0.05**2)
+
+
+@pytest.mark.parametrize(
+    "us,dps,floor,match",
+    [
+        (np.zeros((2, 2)), np.zeros((2, 4)), 0.05, "more responses"),
+        (np.zeros((5, 2)), np.zeros((4, 4)), 0.05, "same N"),
+        (np.full((5, 2), np.nan), np.zeros((5, 4)), 0.05, "finite"),
+        (np.ones((5, 2)), np.zeros((5, 4)), 0.0, "floor_mm"),
+    ],
+)
+def test_target_noise_estimate_bad_input(us, dps, floor, match):
+    from cadet_ppl.proxy_response import estimate_target_noise
+
+    with pytest.raises(ValueError, match=match):
+        estimate_target_noise(us, dps, floor)
