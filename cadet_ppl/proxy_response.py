@@ -196,7 +196,8 @@ def estimate_target_noise(us: ArrayLike, dps: ArrayLike, floor_mm: float) -> Arr
     P = np.asarray(dps, dtype=float)
     if U.ndim != 2 or P.ndim != 2 or U.shape[0] != P.shape[0]:
         raise ValueError(
-            f"us, dps: expected (N, m) and (N, n_p) arrays with the same N, got {U.shape}, {P.shape}"
+            "us, dps: expected (N, m) and (N, n_p) arrays with the same N, "
+            f"got {U.shape}, {P.shape}"
         )
     n, m = U.shape
     if n <= m:
