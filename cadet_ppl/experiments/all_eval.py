@@ -63,6 +63,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--figures", action="store_true")
     ap.add_argument("--no-progress", action="store_true")
     ap.add_argument(
+        "--config", default=None, help="controller TOML ([controller] table) for every part"
+    )
+    ap.add_argument(
         "--skip",
         nargs="+",
         default=[],
@@ -119,6 +122,7 @@ def check_args(args: argparse.Namespace) -> None:
 
 def run(args: argparse.Namespace, base: CadetConfig | None = None) -> dict[str, Any]:
     check_args(args)
+    base = base or manipulation.base_config(args)
     out = Path(args.out)
     n = {k: args.trials or v for k, v in DEFAULT_TRIALS.items()}
     results: dict[str, Any] = {}

@@ -34,6 +34,7 @@ from typing import Any
 from cadet_ppl.baselines import BASELINES
 from cadet_ppl.config import CadetConfig
 from cadet_ppl.experiments.manipulation import (
+    base_config,
     COUPLED_SEED_BASE,
     TRIAL_COLUMNS,
     add_suite_args,
@@ -108,7 +109,7 @@ def specs_for(
 def run(args: argparse.Namespace, base: CadetConfig | None = None) -> dict[str, Any]:
     """Run every (method, density); write summary.json, trials.csv and report.md."""
     check_args(args)
-    base = base or CadetConfig()
+    base = base or base_config(args)
     out = Path(args.out)
     eps = base.settle_error_mm
     per_method: dict[str, list[dict[str, Any]]] = {}

@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from cadet_ppl.config import CadetConfig
+from cadet_ppl.config import CadetConfig, load_config
 from cadet_ppl.experiments.report import (
     fmt_ms,
     fmt_pair,
@@ -81,6 +81,15 @@ def add_suite_args(ap: argparse.ArgumentParser, *, trials: int, out: str) -> Non
     ap.add_argument("--out", default=out)
     ap.add_argument("--figures", action="store_true", help="write the paper's figures too")
     ap.add_argument("--no-progress", action="store_true")
+    ap.add_argument(
+        "--config", default=None, help="controller TOML ([controller] table) over the defaults"
+    )
+
+
+def base_config(args: argparse.Namespace) -> CadetConfig:
+    """The controller configuration of a suite: ``--config`` over the defaults."""
+    path = getattr(args, "config", None)
+    return load_config(path) if path else CadetConfig()
 
 
 def check_suite_args(args: argparse.Namespace) -> None:
@@ -184,7 +193,7 @@ def specs_for(variant: str, args: argparse.Namespace, base: CadetConfig) -> list
 def run(args: argparse.Namespace, base: CadetConfig | None = None) -> dict[str, Any]:
     """Run every variant; write per-variant summaries and CSVs, summary.json and report.md."""
     check_suite_args(args)
-    base = base or CadetConfig()
+    base = base or base_config(args)
     out = Path(args.out)
     eps = base.settle_error_mm
     summary: dict[str, Any] = {}

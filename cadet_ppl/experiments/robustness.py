@@ -47,6 +47,7 @@ import numpy as np
 
 from cadet_ppl.config import CadetConfig
 from cadet_ppl.experiments.manipulation import (
+    base_config,
     add_suite_args,
     check_suite_args,
     conv_time,
@@ -329,7 +330,7 @@ def check_args(args: argparse.Namespace) -> None:
 
 def run(args: argparse.Namespace, base: CadetConfig | None = None) -> dict[str, Any]:
     check_args(args)
-    base = base or CadetConfig()
+    base = base or base_config(args)
     out = Path(args.out)
     summary: dict[str, Any] = {}
     funcs = {"contamination": contamination, "reachability": reachability, "switches": switches}

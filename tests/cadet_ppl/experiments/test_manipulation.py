@@ -70,10 +70,30 @@ def test_tiny_manipulation_runs_and_resumes(tmp_path):
 
 @pytest.mark.parametrize(
     "argv",
-    [["--trials", "0"], ["--workers", "0"], ["--scenario", "no_such_scene"], ["--max-cycles", "0"]],
+    [
+        ["--trials", "0"],
+        ["--workers", "0"],
+        ["--scenario", "no_such_scene"],
+        ["--max-cycles", "0"],
+        ["--config", "/nonexistent/c.toml"],
+    ],
 )
 def test_bad_input_writes_nothing(tmp_path, argv):
     out = tmp_path / "out"
     with pytest.raises(ValueError):
         manipulation.main(argv + ["--out", str(out), "--no-progress"])
     assert not out.exists()
+
+
+def test_config_reaches_every_trial(tmp_path):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text("[controller]\ncontrol_weight = 0.7\nplanner = 'osqp'\n")
+    out = tmp_path / "m"
+    argv = ["--trials", "1", "--max-cycles", "15", "--workers", "1", "--no-progress"]
+    argv += ["--variant", "full", "--config", str(cfg), "--out", str(out)]
+    assert manipulation.main(argv) == 0
+    trials = list((out / "trials").rglob("*.json"))
+    assert trials
+    for f in trials:
+        c = json.loads(f.read_text())["config"]
+        assert (c["control_weight"], c["planner"]) == (0.7, "osqp")
