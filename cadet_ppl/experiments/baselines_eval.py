@@ -34,10 +34,10 @@ from typing import Any
 from cadet_ppl.baselines import BASELINES
 from cadet_ppl.config import CadetConfig
 from cadet_ppl.experiments.manipulation import (
-    base_config,
     COUPLED_SEED_BASE,
     TRIAL_COLUMNS,
     add_suite_args,
+    base_config,
     check_suite_args,
     load_figures,
     mean_curve,

@@ -47,8 +47,8 @@ import numpy as np
 
 from cadet_ppl.config import CadetConfig
 from cadet_ppl.experiments.manipulation import (
-    base_config,
     add_suite_args,
+    base_config,
     check_suite_args,
     conv_time,
     load_figures,
