@@ -39,6 +39,11 @@ class CadetConfig:
     """λ_b in (0, 1): blocked-response attenuation of P_stiff (eq. L=2)."""
     jacobian_window: int = 10
     """N_J: sliding window of Coupled-gated pairs for the local Jacobian (§IV-B)."""
+    jacobian_min_pairs: int | None = None
+    """Gated pairs the window must hold before the first local Jacobian estimate
+    ΔP ΔG† is formed. None: N_J (a full window, our literal reading of "the most
+    recent N_J observations"); a smaller value forms it from the pairs available
+    (the window still keeps at most N_J). Departure when set."""
     gp_gate_belief: float = 0.85
     """β_GP: Coupled belief required to admit an observation into the GP (§IV-B)."""
     gp_gate_count: int = 5
@@ -64,13 +69,15 @@ class CadetConfig:
     paper's local persistence without a transition model. Departure when > 0."""
     target_noise_mm: float = 0.3
     """sqrt of the diagonal of R_noise (mm): effective target-response noise (eq. L=0)."""
-    target_noise_source: str = "initial_probes"
+    target_noise_source: str = "config"
     """Where R_noise comes from: "config" (``target_noise_mm``, fixed: the paper's
     form) or "initial_probes" (estimated, like Σ_n, from the N_0 initial responses:
     the pooled residual variance of a least-squares fit Δp ≈ B u, floored at
-    ``target_noise_floor_mm``). Departure (the default): the paper gives R_noise no
-    value; a fixed 0.3 mm under-stated pancreas_hard's ≈0.57 mm effective noise and
-    made Coupled trials drift to Decoupled once motion was small."""
+    ``target_noise_floor_mm``; see :func:`estimate_target_noise`). Departure when
+    "initial_probes". Measured on tuning seeds with the other defaults: no better
+    than the fixed 0.3 mm (pancreas_hard mode accuracy 93 % either way) and worse
+    under GP contamination, where an accurate small R lets one response from a
+    poor early Jacobian flip a Coupled belief."""
     target_noise_floor_mm: float = 0.05
     """Lower bound (mm) on an estimated R_noise standard deviation."""
     belief_min_action_mm: float = 0.6
@@ -82,13 +89,19 @@ class CadetConfig:
     trials ended Coupled 65 % → 100 % of the time."""
     horizon: int = 10
     """T: MPC prediction horizon (eq. qp)."""
-    control_weight: float = 5.0
-    """r in R = r·I of the MPC (eq. qp); Q = I. The paper gives no value. 5.0 was
-    chosen on tuning seeds (≥ 10000) of both pancreas scenes: with T = 10 the MPC is
-    nearly deadbeat for small r and, near the goal, turned tracking noise into
-    commands above ε_u, so noisy trials never settled (pancreas_hard, coupled,
-    20 tuning seeds: 0.05 → 27/30 settled, 10.8 s; 5.0 → 20/20, 4.4 s; pancreas
-    unchanged at 4.1–4.3 s). Far from the goal the command saturates either way."""
+    control_weight: float = 1.0
+    """r of R = r·I in the MPC (eq. qp), Q = I; see ``control_weight_scale``. The
+    paper gives no weights; the default was chosen on tuning seeds (≥ 10000) of
+    both pancreas scenes, coupled manipulation and GP contamination, from
+    r ∈ {0.5, 1, 2} (scaled) and {0.05, 5} (absolute) — see the README."""
+    control_weight_scale: str = "jacobian"
+    """"absolute": R = control_weight·I. "jacobian" (default): R = control_weight ·
+    σ_max(μ_t Ĵ_g)²·I, an effort weight relative to the plant's gain, so that the
+    MPC's target-space feedback gain is the same for weak and strong coupling.
+    Why: with T = 10 and a small absolute r the MPC is nearly deadbeat and near the
+    goal turned tracking noise into commands above ε_u (noisy trials never
+    settled), while a large absolute r made the MPC timid whenever its early
+    Jacobian estimate was small (GP-contamination trials stalled)."""
     u_max_mm: float = 5.0
     """Per-cycle command bound |u_k|_inf (mm). Beyond the paper (its QP is unconstrained)."""
     workspace_mm: float = 40.0
@@ -124,14 +137,17 @@ class CadetConfig:
 
         Undoes the departures that are configuration fields: R_noise fixed
         (``target_noise_source="config"``), a belief update on every cycle
-        (``belief_min_action_mm=0``), responses attributed to the commanded u_t
-        and Broyden updates skipped only when ‖Δr‖ ≈ 0 (1e-3 mm). The paper gives
-        no MPC weights, so ``control_weight`` keeps its default. The departures
+        (``belief_min_action_mm=0``), responses attributed to the commanded u_t,
+        Broyden updates skipped only when ‖Δr‖ ≈ 0 (1e-3 mm) and a constant effort
+        weight R = r I (the paper gives no value; r = 0.05 was this project's
+        first default). The departures
         that are not fields (Σ_n shrinkage, ``pinv_atol``, bounds, the belief's
         probability floor) are listed in the README. Same file form:
         ``examples/paper.toml``.
         """
         literal: dict[str, Any] = dict(
+            control_weight=0.05,
+            control_weight_scale="absolute",
             target_noise_source="config",
             belief_min_action_mm=0.0,
             response_action="commanded",
@@ -194,6 +210,13 @@ def _check_config(c: CadetConfig) -> None:
         raise bad("response_action", "'applied' or 'commanded'")
     if c.variant not in VARIANTS:
         raise bad("variant", f"one of {', '.join(VARIANTS)}")
+    mp = c.jacobian_min_pairs
+    if mp is not None and (
+        not isinstance(mp, int) or isinstance(mp, bool) or not 1 <= mp <= c.jacobian_window
+    ):
+        raise bad("jacobian_min_pairs", "None or an integer in [1, jacobian_window]")
+    if c.control_weight_scale not in ("absolute", "jacobian"):
+        raise bad("control_weight_scale", "'absolute' or 'jacobian'")
     if c.target_noise_source not in ("config", "initial_probes"):
         raise bad("target_noise_source", "'config' or 'initial_probes'")
     v = c.belief_min_action_mm

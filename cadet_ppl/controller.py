@@ -121,6 +121,11 @@ class InitialProbes:
         return -self.magnitude * self._dir
 
 
+EFFORT_GAIN_FLOOR = 1e-4
+"""Lower bound on σ_max(μ_t Ĵ_g)² in the scaled effort weight (a 1 % transmission):
+keeps R > 0, the QP strictly convex, when no coupling has been learnt yet."""
+
+
 class CadetController:
     """The CADeT controller (Algorithm 1).
 
@@ -156,7 +161,9 @@ class CadetController:
         self.belief = ModeBelief(
             None, backend=config.belief_backend, transition_epsilon=config.transition_epsilon
         )
-        self.gp = AdhesionJacobianGP(self.n_g, self.n_p, window=config.jacobian_window)
+        self.gp = AdhesionJacobianGP(
+            self.n_g, self.n_p, window=config.jacobian_window, min_pairs=config.jacobian_min_pairs
+        )
         self.gate = CoupledGate(config.gp_gate_belief, config.gp_gate_count)
         self.buffer: list[tuple[Array, Array, Array, Array]] = []  # (u, Δg, Δp, g_prev)
         self.likelihood: CompiledLikelihood | None = None
@@ -356,6 +363,23 @@ class CadetController:
             w = float(self.belief.probs[1])
         return w * (mu_J @ self.proxy_jacobian.J), w
 
+    def _effort_weight(self, M: Array, w: float) -> float:
+        """r of R = r I in eq. (qp): ``control_weight``, or scaled by the plant's gain.
+
+        ``control_weight_scale = "jacobian"`` (default): r = control_weight ·
+        max(σ_max(M / w)², 1e-4) with M / w = μ_t Ĵ_g the unweighted control
+        Jacobian, so the MPC's feedback gain in target space does not depend on
+        how strongly this tissue transmits (a weak coupling no longer makes the
+        MPC deadbeat, nor a strong one timid), while b_t(τ=1) still attenuates the
+        command as the paper intends. ``"absolute"``: r = control_weight.
+        """
+        r = float(self.config.control_weight)
+        if self.config.control_weight_scale == "absolute":
+            return r
+        M0 = M / w if w > 0 else M
+        gain2 = float(np.linalg.norm(M0, 2) ** 2) if M0.size and np.all(np.isfinite(M0)) else 0.0
+        return r * max(gain2, EFFORT_GAIN_FLOOR)
+
     def _probe(self, g: Array, p: Array, offset: Array) -> Command:
         """Information-guided probe ⟂ the task direction (eq. eig_action)."""
         assert self.prober is not None
@@ -384,7 +408,7 @@ class CadetController:
             M=M,
             offset=np.asarray(offset, dtype=float),
             q_weight=1.0,
-            r_weight=self.config.control_weight,
+            r_weight=self._effort_weight(M, w),
             u_max=self.u_max,
             workspace=self.config.workspace_mm,
         )

@@ -182,12 +182,20 @@ def fit_proxy_response(
 def estimate_target_noise(us: ArrayLike, dps: ArrayLike, floor_mm: float) -> Array:
     """R_noise estimated from the N_0 initial responses (``target_noise_source="initial_probes"``).
 
-    Fits Δp ≈ B u by least squares over the buffered (u_k, Δp_k) — whatever the
-    mode, the target's response to the small initial probes is locally linear in
-    u (zero when Decoupled) — and returns σ̂² I with σ̂² the pooled residual
-    variance, σ̂² = ‖ΔP − U Bᵀ‖²_F / (n_p (N − m)), floored at ``floor_mm``².
-    The residual is what eq. (L=0) calls the effective target-response noise:
-    tracking noise of both frames plus physiological motion.
+    Returns σ̂² I, floored at ``floor_mm``², with σ̂² the per-coordinate variance
+    of one target response Δp — what eq. (L=0) calls the effective
+    target-response noise (tracking noise of two frames plus physiological
+    motion). Two estimators, both blind to the mode:
+
+    * **Opposite pairs** (the controller's initial probes come as (d, −d)):
+      for consecutive responses to u and −u the linear part cancels, so
+      Δp_k + Δp_{k+1} = p_{k+2} − p_k is pure noise with the variance of one
+      Δp. Used when at least two such pairs are in the buffer. It holds for any
+      mode, and a pair taken in one mode is unaffected by a different mode in
+      another pair (a buffer that mixes modes — the GP-contamination
+      experiment — does not inflate R).
+    * **Otherwise** the pooled residual variance of a least-squares fit
+      Δp ≈ B u over the buffer, ‖ΔP − U Bᵀ‖²_F / (n_p (N − m)).
 
     Args: ``us`` (N, m) actions, ``dps`` (N, n_p) target responses, N > m.
     Returns: (n_p, n_p) isotropic covariance (mm²).
@@ -206,7 +214,20 @@ def estimate_target_noise(us: ArrayLike, dps: ArrayLike, floor_mm: float) -> Arr
         raise ValueError("us, dps: expected finite values")
     if not (math.isfinite(floor_mm) and floor_mm > 0):
         raise ValueError(f"floor_mm={floor_mm!r}: expected a finite number > 0 (mm)")
-    B, *_ = np.linalg.lstsq(U, P, rcond=None)
-    resid = P - U @ B
-    var = float(np.sum(resid * resid)) / (P.shape[1] * (n - m))
+    sums = []
+    k = 0
+    while k + 1 < n:
+        scale = max(float(np.linalg.norm(U[k])), 1e-12)
+        if float(np.linalg.norm(U[k] + U[k + 1])) <= 1e-6 * scale:
+            sums.append(P[k] + P[k + 1])
+            k += 2
+        else:
+            k += 1
+    if len(sums) >= 2:
+        S = np.asarray(sums)
+        var = float(np.sum(S * S)) / S.size
+    else:
+        B, *_ = np.linalg.lstsq(U, P, rcond=None)
+        resid = P - U @ B
+        var = float(np.sum(resid * resid)) / (P.shape[1] * (n - m))
     return np.eye(P.shape[1]) * max(var, floor_mm**2)

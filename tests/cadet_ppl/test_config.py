@@ -34,6 +34,8 @@ def test_paper_defaults():
         ("target_noise_source", "oracle"),
         ("target_noise_floor_mm", 0.0),
         ("belief_min_action_mm", -0.1),
+        ("control_weight_scale", "relative"),
+        ("jacobian_min_pairs", 0),
     ],
 )
 def test_bad_values_name_the_field(field, value):

@@ -121,3 +121,33 @@ def test_belief_ignores_near_passive_responses():
     np.testing.assert_array_equal(frozen[11:], np.repeat(frozen[11:12], len(frozen) - 11, 0))
     paper = _run("coupled", 10006, belief_min_action_mm=0.0)[1].columns()["belief"]
     assert np.ptp(paper[11:], axis=0).max() > 0
+
+
+def test_effort_weight_scales_with_the_unweighted_control_jacobian():
+    """control_weight_scale: R relative to σ_max(μ Ĵ_g)² (default) or absolute (paper's form)."""
+    M0 = np.zeros((8, 2))
+    M0[0, 0], M0[1, 1] = 0.3, 0.1
+    scaled = CadetController(
+        CFG.replace(control_weight=2.0), n_g=12, n_p=8, m=2, p_desired=np.zeros(8)
+    )
+    # the belief weight b1 = 0.5 scales M, not the effort weight
+    assert scaled._effort_weight(0.5 * M0, 0.5) == pytest.approx(2.0 * 0.09)
+    assert scaled._effort_weight(np.zeros((8, 2)), 0.0) == pytest.approx(2.0 * 1e-4)
+    absolute = CadetController(
+        CFG.replace(control_weight=2.0, control_weight_scale="absolute"),
+        n_g=12,
+        n_p=8,
+        m=2,
+        p_desired=np.zeros(8),
+    )
+    assert absolute._effort_weight(0.5 * M0, 0.5) == 2.0
+
+
+def test_jacobian_min_pairs_reaches_the_gp():
+    ctrl = CadetController(
+        CFG.replace(jacobian_min_pairs=3), n_g=12, n_p=8, m=2, p_desired=np.zeros(8)
+    )
+    assert ctrl.gp.min_pairs == 3
+    assert CadetController(CFG, n_g=12, n_p=8, m=2, p_desired=np.zeros(8)).gp.min_pairs == 10
+    with pytest.raises(ValueError, match="jacobian_min_pairs"):
+        CFG.replace(jacobian_min_pairs=11)

@@ -97,6 +97,14 @@ def test_target_noise_estimate_recovers_residual_variance_and_floor():
     R = estimate_target_noise(u, dp, floor_mm=0.05)
     np.testing.assert_allclose(R, np.eye(6) * R[0, 0])
     assert abs(np.sqrt(R[0, 0]) - 0.4) < 0.01
+    # opposite pairs (d, -d): the linear part cancels, and a pair in another
+    # mode (here: a target that did not move) does not inflate the estimate
+    v = probes(rng, 1000, 2)
+    up = np.repeat(v, 2, axis=0) * np.tile([[1.0], [-1.0]], (1000, 1))
+    noise = 0.4 * rng.normal(size=(2001, 6))
+    dpp = up @ B.T + np.diff(noise, axis=0) / np.sqrt(2.0)
+    dpp[:400] = np.diff(noise[:401], axis=0) / np.sqrt(2.0)  # frozen target
+    assert abs(np.sqrt(estimate_target_noise(up, dpp, 0.05)[0, 0]) - 0.4) < 0.02
     # a noise-free linear response hits the floor, never a singular R
     R0 = estimate_target_noise(u[:10], u[:10] @ B.T, floor_mm=0.05)
     np.testing.assert_allclose(R0, np.eye(6) * 0.05**2)
