@@ -146,7 +146,10 @@ def run(args: argparse.Namespace, base: CadetConfig | None = None) -> dict[str, 
             n["modes"],
             ["--policy", "eig", "--lambda-b", *(f"{lb:g}" for lb in LAMBDA_SWEEP)],
         )
-        suites.update(modes.run(sweep, base))  # eig λ_b = 0.4 resumes from its files
+        for tag, suite in modes.run(sweep, base).items():
+            if tag in suites:  # eig λ_b = 0.4 resumed from its files: keep its first wall time
+                suite = dict(suite, wall_time_s=suites[tag].get("wall_time_s"))
+            suites[tag] = suite
         write_text_atomic(out / "modes" / "report.md", modes.report(suites))
         results["modes"] = suites
         walls["modes"] = time.perf_counter() - t0
