@@ -6,8 +6,9 @@ plant's ground truth (``info``); the controller itself never does.
 Early stop (identical for every controller and variant, documented in the
 README): a trial ends when the controller holds after settling, or when it is
 *quiescent* — for N_s consecutive cycles the belief entropy is below H_th and
-the command norm at most ε_u — or at ``max_cycles``. Quiescence only cuts
-cycles in which nothing can change; ``early_stop=False`` runs to the limit.
+the command norm at most ε_u, and over those cycles the shape error fell by no
+more than ε_u — or at ``max_cycles``. Quiescence only cuts cycles in which
+nothing changes; ``early_stop=False`` runs to the limit.
 """
 
 from __future__ import annotations
@@ -116,6 +117,7 @@ def run_trial(
     limit = spec.max_cycles or cfg.max_cycles
     rec = TrialRecorder()
     quiet = 0
+    errors: list[float] = []
     initial_error = None
     for _ in range(limit):
         cmd = ctrl.step(obs)
@@ -154,10 +156,25 @@ def run_trial(
                 and float(np.linalg.norm(cmd.u)) <= cfg.settle_command_mm
             )
             quiet = quiet + 1 if calm else 0
-            if quiet >= cfg.settle_cycles:
+            errors.append(float(d["error"]))
+            if quiet >= cfg.settle_cycles and not _still_converging(
+                errors, cfg.settle_cycles, cfg.settle_command_mm
+            ):
                 break
     summary = summarise(spec, rec, ctrl, initial_error, time.perf_counter() - t_wall, plant)
     return summary, rec
+
+
+def _still_converging(errors: list[float], window: int, eps_mm: float) -> bool:
+    """True when the shape error fell by more than ``eps_mm`` over the last ``window`` cycles.
+
+    Part of the quiescence early stop: small commands that still move the
+    target towards p_d (a slow, sub-ε_u creep) are not quiescence.
+    """
+    if len(errors) <= window:
+        return False
+    before, now = errors[-window - 1], errors[-1]
+    return bool(math.isfinite(before) and math.isfinite(now) and before - now > eps_mm)
 
 
 def _scene_nodes(snap: dict[str, Any]) -> np.ndarray:
