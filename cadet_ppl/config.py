@@ -80,6 +80,13 @@ class CadetConfig:
     poor early Jacobian flip a Coupled belief."""
     target_noise_floor_mm: float = 0.05
     """Lower bound (mm) on an estimated R_noise standard deviation."""
+    excite_coupling: bool = True
+    """Probe an action direction the learnt coupling cannot move the target along
+    (a rank-deficient μ_t Ĵ_g) while the belief is confidently Coupled and the
+    target is outside ε_p (``CadetController._excitation_direction``). Departure
+    (the default); False is Algorithm 1, in which such a trial stalls. Tuning
+    seeds: GP-contamination gated success 90 → 100 % (pancreas), nothing else
+    changed measurably."""
     belief_min_action_mm: float = 0.6
     """Responses to actions with ‖u‖₂ below this (mm; default ε_u) do not update the
     mode belief. 0 is the paper's update on every cycle. Departure (the default): by
@@ -137,7 +144,8 @@ class CadetConfig:
 
         Undoes the departures that are configuration fields: R_noise fixed
         (``target_noise_source="config"``), a belief update on every cycle
-        (``belief_min_action_mm=0``), responses attributed to the commanded u_t,
+        (``belief_min_action_mm=0``), no coupling-excitation probes
+        (``excite_coupling=False``), responses attributed to the commanded u_t,
         Broyden updates skipped only when ‖Δr‖ ≈ 0 (1e-3 mm) and a constant effort
         weight R = r I (the paper gives no value; r = 0.05 was this project's
         first default). The departures
@@ -150,6 +158,7 @@ class CadetConfig:
             control_weight_scale="absolute",
             target_noise_source="config",
             belief_min_action_mm=0.0,
+            excite_coupling=False,
             response_action="commanded",
             broyden_min_step_mm=1e-3,
         )
@@ -215,6 +224,8 @@ def _check_config(c: CadetConfig) -> None:
         not isinstance(mp, int) or isinstance(mp, bool) or not 1 <= mp <= c.jacobian_window
     ):
         raise bad("jacobian_min_pairs", "None or an integer in [1, jacobian_window]")
+    if not isinstance(c.excite_coupling, bool):
+        raise bad("excite_coupling", "true or false")
     if c.control_weight_scale not in ("absolute", "jacobian"):
         raise bad("control_weight_scale", "'absolute' or 'jacobian'")
     if c.target_noise_source not in ("config", "initial_probes"):

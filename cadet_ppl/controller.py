@@ -121,6 +121,9 @@ class InitialProbes:
         return -self.magnitude * self._dir
 
 
+EXCITE_RATIO = 0.1
+"""``excite_coupling``: an action direction whose gain is below this fraction of
+the strongest one counts as not yet learnt."""
 EFFORT_GAIN_FLOOR = 1e-4
 """Lower bound on σ_max(μ_t Ĵ_g)² in the scaled effort weight (a 1 % transmission):
 keeps R > 0, the QP strictly convex, when no coupling has been learnt yet."""
@@ -176,9 +179,12 @@ class CadetController:
         self.initial_probes = InitialProbes(self.rng, self.m, config.probe_magnitude_mm)
         self.n_lost = 0
         self.cycle = 0
-        self.probes = 0  # probes after the N_0 initial ones
+        self.probes = 0  # mode probes (H(b) > H_th) after the N_0 initial ones
+        self.excitations = 0  # coupling-excitation probes (excite_coupling)
         self._prev: Observation | None = None
         self._last_u = np.zeros(self.m)
+        self._excite_pending: Array | None = None  # second half of an excitation pair
+        self._excite_count = 0
 
     @property
     def settled(self) -> bool:
@@ -236,6 +242,8 @@ class CadetController:
             cmd = self._emit(self.initial_probes.next(), KIND_PROBE, p, status="initial")
         elif self.belief.entropy() > self.config.entropy_threshold and self.config.policy != "none":
             cmd = self._probe(g, p, obs.grasp_offset_mm)
+        elif self.config.excite_coupling and self._excitation_direction(g, p) is not None:
+            cmd = self._excite(g, p, obs.grasp_offset_mm)
         else:
             cmd = self._task(g, p, obs.grasp_offset_mm)
         self._last_u = cmd.u.copy()
@@ -362,6 +370,58 @@ class CadetController:
         else:
             w = float(self.belief.probs[1])
         return w * (mu_J @ self.proxy_jacobian.J), w
+
+    def _excitation_direction(self, g: Array, p: Array) -> Array | None:
+        """The unit action direction the coupling model cannot yet predict, or None.
+
+        ``excite_coupling`` (a departure; off = Algorithm 1): when the belief is
+        confidently Coupled (b1 > β_GP), the target is still outside ε_p, and
+        the unweighted control Jacobian μ_t Ĵ_g has an estimate but no usable
+        gain along some action direction (σ_min < ``EXCITE_RATIO`` σ_max), the
+        MPC cannot move the target that way and nothing in Algorithm 1 makes the
+        robot try: the GP window only ever sees the directions it already knows
+        (measured: GP-contamination trials whose only admitted probes were one
+        (d, −d) pair stalled at 20 mm). The returned direction (the weakest
+        right-singular vector) is probed with ε_probe, in (v, −v) pairs, so that
+        the window learns it. While no estimate exists yet (the window is still
+        filling) nothing is done, as in Algorithm 1.
+        """
+        if self._excite_pending is not None:
+            return self._excite_pending
+        if self.belief.probs[1] <= self.config.gp_gate_belief:
+            return None
+        if float(shape_error(p, self.p_desired)) <= self.config.settle_error_mm:
+            return None
+        mu_J, _ = self._coupling(g)
+        assert self.proxy_jacobian is not None
+        M0 = mu_J @ self.proxy_jacobian.J
+        if not np.all(np.isfinite(M0)):
+            return None
+        _, sv, Vt = np.linalg.svd(M0)
+        if sv.size == 0:
+            return None
+        if sv[0] <= 1e-9:
+            return None  # no estimate yet: the GP window is still filling
+        if sv[-1] >= EXCITE_RATIO * sv[0] and sv.size >= self.m:
+            return None
+        return Vt[-1]
+
+    def _excite(self, g: Array, p: Array, offset: Array) -> Command:
+        """Probe the unlearnt direction (see :meth:`_excitation_direction`), as a (v, −v) pair."""
+        v = self._excitation_direction(g, p)
+        assert v is not None
+        if self._excite_pending is None:
+            u = self.config.probe_magnitude_mm * v
+            if np.any(np.abs(np.asarray(offset) + u) > self.config.workspace_mm):
+                u = -u
+            self._excite_pending = -u / self.config.probe_magnitude_mm
+        else:
+            u = self.config.probe_magnitude_mm * v
+            self._excite_pending = None
+            self._excite_count += 1
+        self.settlement.reset()
+        self.excitations += 1
+        return self._emit(u, KIND_PROBE, p, status="excite")
 
     def _effort_weight(self, M: Array, w: float) -> float:
         """r of R = r I in eq. (qp): ``control_weight``, or scaled by the plant's gain.

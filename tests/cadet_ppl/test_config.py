@@ -35,6 +35,7 @@ def test_paper_defaults():
         ("target_noise_floor_mm", 0.0),
         ("belief_min_action_mm", -0.1),
         ("control_weight_scale", "relative"),
+        ("excite_coupling", "yes"),
         ("jacobian_min_pairs", 0),
     ],
 )

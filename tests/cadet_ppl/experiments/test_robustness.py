@@ -69,3 +69,27 @@ def test_bad_input_writes_nothing(tmp_path, argv):
     with pytest.raises((ValueError, SystemExit)):
         robustness.main(argv + ["--out", str(out), "--no-progress"])
     assert not out.exists()
+
+
+def test_excitation_probes_teach_a_rank_deficient_coupling():
+    """GP contamination (tuning seed): the gate admitted one (d, −d) probe pair, so the
+    learnt coupling moves the target along one direction only. Excitation probes
+    (the default) teach the other; Algorithm 1 (excite_coupling=False) makes none."""
+    from cadet_ppl.config import CadetConfig
+    from cadet_ppl.experiments.robustness import WRAPPER
+    from cadet_ppl.experiments.suite import run_spec
+    from cadet_ppl.experiments.trial import TrialSpec
+
+    def trial(**cfg):
+        spec = TrialSpec(
+            mode="coupled",
+            seed=11012,
+            config=CadetConfig(planner="osqp", **cfg),
+            plant_wrapper=WRAPPER,
+            max_cycles=120,
+        )
+        return run_spec(spec)
+
+    excited = trial()
+    assert excited["success"] and excited["excitation_probes"] >= 2
+    assert trial(excite_coupling=False)["excitation_probes"] == 0
