@@ -39,11 +39,15 @@ class CadetConfig:
     """λ_b in (0, 1): blocked-response attenuation of P_stiff (eq. L=2)."""
     jacobian_window: int = 10
     """N_J: sliding window of Coupled-gated pairs for the local Jacobian (§IV-B)."""
-    jacobian_min_pairs: int | None = None
+    jacobian_min_pairs: int | None = 3
     """Gated pairs the window must hold before the first local Jacobian estimate
-    ΔP ΔG† is formed. None: N_J (a full window, our literal reading of "the most
-    recent N_J observations"); a smaller value forms it from the pairs available
-    (the window still keeps at most N_J). Departure when set."""
+    ΔP ΔG† is formed; the window still keeps at most N_J. None or N_J: a full
+    window, the literal reading of "the most recent N_J observations". Departure
+    (the default 3 = one more than the planar grasper's 2 action dimensions,
+    enough to span the proxy's response space): with a full window the MPC had
+    no Jacobian (M = 0) for the first ≈ 5 task cycles. Tuning seeds, pancreas_hard:
+    time to e ≤ ε_p 1.8 → 1.4 s (Jacobian baseline 1.3 s), mode accuracy 93 → 95 %;
+    GP-contamination gated 2.5 → 1.8 s (pancreas)."""
     gp_gate_belief: float = 0.85
     """β_GP: Coupled belief required to admit an observation into the GP (§IV-B)."""
     gp_gate_count: int = 5
@@ -146,7 +150,8 @@ class CadetConfig:
         (``target_noise_source="config"``), a belief update on every cycle
         (``belief_min_action_mm=0``), no coupling-excitation probes
         (``excite_coupling=False``), responses attributed to the commanded u_t,
-        Broyden updates skipped only when ‖Δr‖ ≈ 0 (1e-3 mm) and a constant effort
+        Broyden updates skipped only when ‖Δr‖ ≈ 0 (1e-3 mm), a first Jacobian
+        estimate only from a full window of N_J pairs, and a constant effort
         weight R = r I (the paper gives no value; r = 0.05 was this project's
         first default). The departures
         that are not fields (Σ_n shrinkage, ``pinv_atol``, bounds, the belief's
@@ -163,6 +168,7 @@ class CadetConfig:
             broyden_min_step_mm=1e-3,
         )
         literal.update(changes)
+        literal.setdefault("jacobian_min_pairs", literal.get("jacobian_window", 10))
         return cls(**literal)
 
     def replace(self, **changes: Any) -> CadetConfig:

@@ -148,6 +148,7 @@ def test_jacobian_min_pairs_reaches_the_gp():
         CFG.replace(jacobian_min_pairs=3), n_g=12, n_p=8, m=2, p_desired=np.zeros(8)
     )
     assert ctrl.gp.min_pairs == 3
-    assert CadetController(CFG, n_g=12, n_p=8, m=2, p_desired=np.zeros(8)).gp.min_pairs == 10
+    paper = CadetConfig.paper(planner="osqp")
+    assert CadetController(paper, n_g=12, n_p=8, m=2, p_desired=np.zeros(8)).gp.min_pairs == 10
     with pytest.raises(ValueError, match="jacobian_min_pairs"):
         CFG.replace(jacobian_min_pairs=11)
