@@ -195,7 +195,9 @@ def print_summary(s: dict[str, Any]) -> None:
     print(f"scenario {s['scenario']}  seed {s['seed']}  policy {s['policy']}")
     print(
         f"true mode {s['true_mode']}  identified {s['identified_mode']} ({ok})  "
-        f"probes {s['probes']} (+{s['config']['n_initial_probes']} initial)"
+        f"probes {s['probes']} (+{s['config']['n_initial_probes']} initial"
+        + (f", +{s['excitation_probes']} excitation" if s.get("excitation_probes") else "")
+        + ")"
     )
     print(
         f"error {s['initial_error_mm']:.2f} mm -> {s['final_error_mm']:.2f} mm  "
