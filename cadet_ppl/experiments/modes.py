@@ -102,6 +102,7 @@ def aggregate(results: list[dict[str, Any]], config: CadetConfig) -> dict[str, A
             for m in labels
         },
         "probe_count": mean_sd([float(r["probes"]) for r in results]),
+        "excitation_probe_count": mean_sd([float(r.get("excitation_probes", 0)) for r in results]),
         "final_entropy_by_mode": {
             m: mean_sd([r["final_entropy"] for r in results if r["true_mode"] == m]) for m in labels
         },
