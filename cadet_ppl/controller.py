@@ -284,6 +284,10 @@ class CadetController:
         mu_J, var_J = self._coupling(g_prev)
         if float(np.linalg.norm(u)) >= self.config.belief_min_action_mm:
             self.belief.update(u, dg, dp, mu_J, var_J)
+        else:
+            # a near-passive response carries no evidence, but time passes: the
+            # sticky-HMM predict step still applies (a no-op for ε = 0)
+            self.belief.predict()
         self._admit(self.belief.probs[1], g_prev, dg, dp)
 
     def _admit(self, b1: float, g_prev: Array, dg: Array, dp: Array) -> None:

@@ -272,6 +272,7 @@ _ENV_OPTIONS = {
     "noise_std_mm": lambda v: {"features.noise_std_mm": (v, v)},
     "adhesion_failure_time_s": lambda v: {"events.adhesion_failure_time_s": v},
     "obstacle_appear_time_s": lambda v: {"events.obstacle_appear_time_s": v},
+    "obstacle_release_time_s": lambda v: {"events.obstacle_release_time_s": v},
 }
 
 
@@ -285,7 +286,8 @@ def make_env(
 
     ``overrides``: ``reachable``, ``render_mode``; shortcuts ``adhesion_density``
     (fraction of adhesion springs kept), ``noise_std_mm``,
-    ``adhesion_failure_time_s``, ``obstacle_appear_time_s``; or any scenario
+    ``adhesion_failure_time_s``, ``obstacle_appear_time_s``,
+    ``obstacle_release_time_s``; or any scenario
     field as ``section__field`` (e.g. ``adhesion__stiffness=2000``).
     Unknown names raise ``ValueError``.
     """

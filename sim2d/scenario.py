@@ -252,9 +252,17 @@ class EventConfig:
     obstacle_appear_time_s: float = math.inf
     """Time at which the obstacle appears in a Coupled trial (s), placed ahead of
     the adhesion-bearing target node's current position."""
+    obstacle_release_time_s: float = math.inf
+    """Time at which every obstacle is removed (s): a retractor or instrument that
+    held the target back is lifted (Blocked → Coupled). An obstacle scheduled to
+    appear later than this never appears."""
 
     def __post_init__(self) -> None:
-        for name in ("adhesion_failure_time_s", "obstacle_appear_time_s"):
+        for name in (
+            "adhesion_failure_time_s",
+            "obstacle_appear_time_s",
+            "obstacle_release_time_s",
+        ):
             v = getattr(self, name)
             if math.isnan(v) or v < 0:
                 raise ValueError(f"events.{name}: must be >= 0 or inf, got {v}")

@@ -91,6 +91,7 @@ class Scene:
             space.add(s)
         self.adhesion_broken = np.zeros(len(self.adhesion_springs), dtype=bool)
         self.obstacles: list[NDArray[np.float64]] = []
+        self._obstacle_shapes: list[pymunk.Segment] = []
         self.obstacle_pending = setup.obstacle is not None
         if setup.obstacle is not None and setup.obstacle_time_s <= 0.0:
             self._add_obstacle(setup.obstacle)
@@ -123,7 +124,16 @@ class Scene:
         )
         shape.friction = ob.friction
         self.space.add(shape)
+        self._obstacle_shapes.append(shape)
         self.obstacles.append(np.asarray(seg, dtype=np.float64))
+        self.obstacle_pending = False
+
+    def release_obstacles(self) -> None:
+        """Remove every obstacle (the release event); a pending one never appears."""
+        for shape in self._obstacle_shapes:
+            self.space.remove(shape)
+        self._obstacle_shapes.clear()
+        self.obstacles.clear()
         self.obstacle_pending = False
 
     # ---- disturbance ------------------------------------------------------
@@ -176,13 +186,19 @@ class Scene:
 
     def _after_cycle(self) -> None:
         self._positions = np.array([tuple(b.position) for b in self.bodies])
+        ev = self.setup.scenario.events
+        released = self.time_s >= ev.obstacle_release_time_s - 1e-9 and bool(
+            self.obstacles or self.obstacle_pending
+        )
+        if released:
+            self.release_obstacles()
         force = 0.0
         dt = self.setup.dt_s
-        for b in self.bodies[self.setup.n_proxy :]:
-            for arb in _arbiters(b):
-                force += abs(arb.total_impulse) / dt
+        if not released:  # this cycle's contacts were with the obstacle just removed
+            for b in self.bodies[self.setup.n_proxy :]:
+                for arb in _arbiters(b):
+                    force += abs(arb.total_impulse) / dt
         self._contact_force = force
-        ev = self.setup.scenario.events
         if self.time_s >= ev.adhesion_failure_time_s - 1e-9:
             self.break_adhesion(np.arange(len(self.adhesion_springs)))
         ext = self.adhesion_extension()

@@ -23,8 +23,9 @@ reachability from failed inference.
 
 **Mode switches (beyond the paper).** Coupled trials with an adhesion
 failure at ``--failure-time`` (Coupled → Decoupled) and with an obstacle
-appearing at ``--obstacle-time`` (Coupled → Blocked while engaged, → Coupled
-on release), each with ``transition_epsilon`` = 0 (the paper) and
+appearing at ``--obstacle-time`` and removed at ``--release-time`` (Coupled →
+Blocked while engaged, → Coupled on release; these trials run to the cycle
+limit so that a controller gone quiet while blocked is still running then), each with ``transition_epsilon`` = 0 (the paper) and
 ``--transition-epsilon`` (the sticky-HMM option). Re-identification time:
 from the event (the failure time; the first engaged cycle; the first cycle
 after release) to the first cycle from which the MAP mode equals the new
@@ -261,7 +262,13 @@ def reachability(args: argparse.Namespace, base: CadetConfig, out: Path) -> dict
 def switches(args: argparse.Namespace, base: CadetConfig, out: Path) -> dict[str, Any]:
     events = {
         "adhesion_failure": ({"adhesion_failure_time_s": args.failure_time}, args.failure_time),
-        "obstacle": ({"obstacle_appear_time_s": args.obstacle_time}, args.obstacle_time),
+        "obstacle": (
+            {
+                "obstacle_appear_time_s": args.obstacle_time,
+                "obstacle_release_time_s": args.release_time,
+            },
+            args.obstacle_time,
+        ),
     }
     table: dict[str, Any] = {}
     for kind, (over, t_event) in events.items():
@@ -275,6 +282,9 @@ def switches(args: argparse.Namespace, base: CadetConfig, out: Path) -> dict[str
                     config=cfg,
                     max_cycles=args.max_cycles,
                     scenario_overrides=over,
+                    # the release is scheduled: a trial that went quiet while
+                    # blocked must still be running when it comes
+                    early_stop=kind != "obstacle" or math.isinf(args.release_time),
                 )
                 for i in range(args.trials)
             ]
@@ -310,6 +320,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="obstacle appearance time (s) of the mode-switch trials",
     )
     ap.add_argument(
+        "--release-time",
+        type=float,
+        default=4.0,
+        help="obstacle release time (s) of the mode-switch trials (inf: never released)",
+    )
+    ap.add_argument(
         "--transition-epsilon",
         type=float,
         default=0.02,
@@ -324,6 +340,11 @@ def check_args(args: argparse.Namespace) -> None:
         v = getattr(args, name)
         if not (math.isfinite(v) and v >= 0):
             raise ValueError(f"--{name.replace('_', '-')}={v}: expected a finite number >= 0")
+    if math.isnan(args.release_time) or args.release_time <= args.obstacle_time:
+        raise ValueError(
+            f"--release-time={args.release_time}: expected a time (s) after --obstacle-time "
+            f"({args.obstacle_time}), or inf"
+        )
     if not 0 < args.transition_epsilon < 0.5:
         raise ValueError(f"--transition-epsilon={args.transition_epsilon}: expected (0, 0.5)")
 

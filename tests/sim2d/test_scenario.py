@@ -100,6 +100,7 @@ def test_malformed_toml() -> None:
         ("randomization.adhesion_density", (0.5, 1.5), "randomization.adhesion_density"),
         ("features.proxy_nodes", ((9, 9),), "features.proxy_nodes"),
         ("events.adhesion_failure_time_s", -1.0, "events.adhesion_failure_time_s"),
+        ("events.obstacle_release_time_s", float("nan"), "events.obstacle_release_time_s"),
     ],
 )
 def test_non_physical_values_are_named(key: str, value, field: str) -> None:

@@ -110,6 +110,27 @@ def test_scheduled_obstacle_appears_ahead_of_the_target() -> None:
     assert info["engaged"] and info["mode"] == "blocked"
 
 
+def test_scheduled_obstacle_release() -> None:
+    """A blocked target is released (Blocked -> Coupled) and then follows the proxy."""
+    env = make_env("pancreas", mode="blocked", seed=0, obstacle_release_time_s=2.0)
+    goal = env.setup.desired_grasp_offset_mm
+    info = drive_to(env, goal, stop_on_engage=True)
+    assert info["engaged"] and info["mode"] == "blocked" and env.scene.time_s < 2.0
+    while env.scene.time_s < 2.0 - 1e-9:
+        info = env.step(np.zeros(2))[4]
+    assert info["mode"] == "coupled" and not info["engaged"]
+    assert env.scene_snapshot()["obstacles"] == []
+    info = env.step(np.array([3.0, 0.0]))[4]
+    assert info["dtr"] > 0.5  # transmits again
+    # an obstacle scheduled after the release never appears
+    late = make_env(
+        "pancreas", mode="coupled", seed=0, obstacle_appear_time_s=0.5, obstacle_release_time_s=0.3
+    )
+    for _ in range(8):
+        late.step(np.array([2.0, 0.0]))
+    assert late.scene_snapshot()["obstacles"] == []
+
+
 def test_overstretched_adhesion_breaks() -> None:
     env = make_env("pancreas", mode="blocked", seed=0, adhesion__break_extension_mm=6.0)
     info = drive_to(env, np.array([40.0, 0.0]))

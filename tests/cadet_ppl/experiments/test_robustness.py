@@ -62,7 +62,13 @@ def test_tiny_robustness(tmp_path):
 
 
 @pytest.mark.parametrize(
-    "argv", [["--transition-epsilon", "0"], ["--failure-time", "-1"], ["--part", "nope"]]
+    "argv",
+    [
+        ["--transition-epsilon", "0"],
+        ["--failure-time", "-1"],
+        ["--part", "nope"],
+        ["--release-time", "1.0"],  # before the obstacle appears (1.2 s)
+    ],
 )
 def test_bad_input_writes_nothing(tmp_path, argv):
     out = tmp_path / "out"
