@@ -25,8 +25,9 @@ reachability from failed inference.
 failure at ``--failure-time`` (Coupled → Decoupled) and with an obstacle
 appearing at ``--obstacle-time`` and removed at ``--release-time`` (Coupled →
 Blocked while engaged, → Coupled on release; these trials run to the cycle
-limit so that a controller gone quiet while blocked is still running then), each with ``transition_epsilon`` = 0 (the paper) and
-``--transition-epsilon`` (the sticky-HMM option). Re-identification time:
+limit so that a controller gone quiet while blocked is still running then),
+each with ``transition_epsilon`` = 0 (the paper) and ``--transition-epsilon``
+(the sticky-HMM option). Re-identification time:
 from the event (the failure time; the first engaged cycle; the first cycle
 after release) to the first cycle from which the MAP mode equals the new
 mode for 3 consecutive cycles.
