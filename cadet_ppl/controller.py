@@ -284,11 +284,21 @@ class CadetController:
         mu_J, var_J = self._coupling(g_prev)
         if float(np.linalg.norm(u)) >= self.config.belief_min_action_mm:
             self.belief.update(u, dg, dp, mu_J, var_J)
-        else:
-            # a near-passive response carries no evidence, but time passes: the
-            # sticky-HMM predict step still applies (a no-op for ε = 0)
+        elif self._away_from_goal(dp):
+            # a near-passive response carries no evidence, but time passes: while
+            # the robot is stalled away from p_d the sticky-HMM predict step still
+            # applies (a no-op for ε = 0), so that the belief reopens and a probe
+            # can find a released obstacle. At the goal it does not: there the
+            # belief would reopen every few cycles and the probes would keep
+            # breaking the settlement window.
             self.belief.predict()
         self._admit(self.belief.probs[1], g_prev, dg, dp)
+
+    def _away_from_goal(self, dp: Array) -> bool:
+        """e_t > ε_p for the target position just observed (p_{t−1} + Δp)."""
+        assert self._prev is not None
+        p = self._prev.target_features + dp
+        return bool(float(shape_error(p, self.p_desired)) > self.config.settle_error_mm)
 
     def _admit(self, b1: float, g_prev: Array, dg: Array, dp: Array) -> None:
         """Confidence-gated coupling update (§IV-B); ablations bypass the gate."""

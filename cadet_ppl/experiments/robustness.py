@@ -75,7 +75,7 @@ N_CONTAMINATED = 4
 """M: non-Coupled observations injected early (§VII-E)."""
 CONSECUTIVE = 3
 """MAP cycles in a row that count as (re-)identification."""
-PARTS = ("contamination", "reachability", "switches")
+PARTS = ("contamination", "reachability", "switches", "transient_block")
 WRAPPER = "cadet_ppl.experiments.robustness:contaminate"
 
 
@@ -299,6 +299,54 @@ def switches(args: argparse.Namespace, base: CadetConfig, out: Path) -> dict[str
     return table
 
 
+def transient_block(args: argparse.Namespace, base: CadetConfig, out: Path) -> dict[str, Any]:
+    """Manipulation through a transient block: every controller on the same coupled tasks.
+
+    The obstacle appears ahead of the target at ``--obstacle-time`` and is
+    removed at ``--release-time`` (the paper's Blocked mode "need not persist
+    throughout the entire trial"). CADeT with ε = 0 (the paper) and with
+    ``--transition-epsilon``, and every baseline; trials run to the cycle limit.
+    """
+    from cadet_ppl.baselines import BASELINES
+
+    over = {
+        "obstacle_appear_time_s": args.obstacle_time,
+        "obstacle_release_time_s": args.release_time,
+    }
+    runs = [
+        ("cadet", "cadet", base),
+        (
+            f"cadet_eps{args.transition_epsilon:g}",
+            "cadet",
+            base.replace(transition_epsilon=args.transition_epsilon),
+        ),
+        *((name, name, base) for name in BASELINES),
+    ]
+    table: dict[str, Any] = {}
+    for label, controller, cfg in runs:
+        specs = [
+            TrialSpec(
+                scenario=args.scenario,
+                mode="coupled",
+                seed=args.seed_offset + 1000 + i,
+                config=cfg,
+                max_cycles=args.max_cycles,
+                scenario_overrides=over,
+                controller=controller,
+                early_stop=False,
+            )
+            for i in range(args.trials)
+        ]
+        res = run_suite(specs, out=out, tag=f"transient_{label}", **suite_kwargs(args))
+        table[label] = {
+            "controller": controller,
+            "transition_epsilon": cfg.transition_epsilon,
+            "engaged": float(np.mean([r["engaged_cycles"] > 0 for r in res])),
+            **task_metrics(res, cfg.settle_error_mm),
+        }
+    return table
+
+
 # ---------------------------------------------------------------------- CLI
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
@@ -355,7 +403,12 @@ def run(args: argparse.Namespace, base: CadetConfig | None = None) -> dict[str, 
     base = base or base_config(args)
     out = Path(args.out)
     summary: dict[str, Any] = {}
-    funcs = {"contamination": contamination, "reachability": reachability, "switches": switches}
+    funcs = {
+        "contamination": contamination,
+        "reachability": reachability,
+        "switches": switches,
+        "transient_block": transient_block,
+    }
     for part in args.part:
         t0 = time.perf_counter()
         summary[part] = funcs[part](args, base, out)
@@ -461,6 +514,26 @@ def report(summary: dict[str, Any]) -> str:
                 f"{pct(s['reidentified'])} | {fmt_ms(s['reidentify_time_s'], 2)} | "
                 f"{s['releases']} | {pct(s['release_reidentified'])} | "
                 f"{fmt_ms(s['release_reidentify_time_s'], 2)} |"
+            )
+        lines.append("")
+    if "transient_block" in summary:
+        lines += [
+            "## Manipulation through a transient block (beyond the paper's tables)",
+            "",
+            "Coupled tasks; an obstacle appears ahead of the target and is later removed "
+            "(Blocked need not persist, §VII-A). Same seeds for every controller; "
+            "trials run to the cycle limit.",
+            "",
+            "| controller | ε_trans | trials | engaged | success | task time (s) | "
+            "time to e ≤ ε_p (s) | final error (mm) |",
+            "|---|---|---|---|---|---|---|---|",
+        ]
+        for label, s in summary["transient_block"].items():
+            eps = f"{s['transition_epsilon']:g}" if s["controller"] == "cadet" else "–"
+            lines.append(
+                f"| {label} | {eps} | {s['trials']} | {pct(s['engaged'])} | "
+                f"{pct(s['success_rate'])} | {fmt_ms(s['task_time_s'])} | "
+                f"{fmt_ms(s['conv_time_s'], 2)} | {fmt_ms(s['final_error_mm'])} |"
             )
         lines.append("")
     return "\n".join(lines) + "\n"
