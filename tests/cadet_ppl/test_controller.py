@@ -121,11 +121,16 @@ def test_belief_ignores_near_passive_responses():
     np.testing.assert_array_equal(frozen[11:], np.repeat(frozen[11:12], len(frozen) - 11, 0))
     paper = _run("coupled", 10006, belief_min_action_mm=0.0)[1].columns()["belief"]
     assert np.ptp(paper[11:], axis=0).max() > 0
-    # with a sticky transition, time still passes on skipped cycles: the
+    # with a sticky transition, time still passes on skipped cycles while the
+    # robot is stalled away from p_d (a Decoupled target never reaches it): the
     # predict step alone pulls the belief towards uniform
-    sticky = _run("coupled", 10006, belief_min_action_mm=1e3, transition_epsilon=0.1)
-    h = sticky[1].columns()["entropy"][11:40]
+    cols = _run("decoupled", 10006, belief_min_action_mm=1e3, transition_epsilon=0.1)[1].columns()
+    assert np.all(cols["error"][11:40] > 5.0)
+    h = cols["entropy"][11:40]
     assert np.all(np.diff(h) >= -1e-12) and h[-1] > h[0] + 0.5
+    # at the goal it does not: the settlement window is not broken by probes
+    at_goal = _run("coupled", 10006, belief_min_action_mm=1e3, transition_epsilon=0.1)
+    assert at_goal[0]["settled"]
 
 
 def test_effort_weight_scales_with_the_unweighted_control_jacobian():
