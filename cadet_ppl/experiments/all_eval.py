@@ -7,7 +7,8 @@ Runs, into sub-directories of DIR (each resumable on its own):
   suite is shared);
 * ``manipulation/`` — the component ablation;
 * ``baselines/`` — the comparison with existing methods;
-* ``robustness/`` — GP contamination, reachability, mode switches;
+* ``robustness/`` — GP contamination, reachability, mode switches,
+  manipulation through a transient block;
 * the figures (``--figures``, when :mod:`viz.figures` provides them);
 
 and writes ``DIR/report.md``: a headline table of the project's numbers beside

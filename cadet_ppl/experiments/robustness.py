@@ -1,4 +1,4 @@
-"""``cadet eval robustness`` — GP contamination, reachability, mode switches.
+"""``cadet eval robustness`` — GP contamination, reachability, mode switches, transient block.
 
 **GP contamination (§VII-E, Fig. gp_contamination).** Coupled trials under
 three conditions: ``clean`` (full CADeT), ``direct`` (``variant =
@@ -31,6 +31,11 @@ each with ``transition_epsilon`` = 0 (the paper) and ``--transition-epsilon``
 from the event (the failure time; the first engaged cycle; the first cycle
 after release) to the first cycle from which the MAP mode equals the new
 mode for 3 consecutive cycles.
+
+**Manipulation through a transient block (beyond the paper's tables).** The
+same coupled tasks, obstacle and release for CADeT (ε = 0 and
+``--transition-epsilon``) and every baseline; success, task time, time to
+e ≤ ε_p and final error as in ``cadet eval baselines``.
 
 Seeds: case k, trial i uses ``seed_offset + 1000·k + i`` with k the mode's
 index (decoupled 0, coupled 1, blocked 2), as in ``cadet eval modes``.
