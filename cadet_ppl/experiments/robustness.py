@@ -198,23 +198,37 @@ def switch_metrics(
     }
 
 
+def coupled_specs(
+    args: argparse.Namespace,
+    config: CadetConfig,
+    overrides: dict[str, Any],
+    *,
+    controller: str = "cadet",
+    early_stop: bool = True,
+) -> list[TrialSpec]:
+    """The Coupled trials of a robustness case (seeds ``seed_offset + 1000 + i``)."""
+    return [
+        TrialSpec(
+            scenario=args.scenario,
+            mode="coupled",
+            seed=args.seed_offset + 1000 + i,
+            config=config,
+            max_cycles=args.max_cycles,
+            scenario_overrides=overrides,
+            controller=controller,
+            early_stop=early_stop,
+        )
+        for i in range(args.trials)
+    ]
+
+
 # --------------------------------------------------------------- the parts
 def contamination(args: argparse.Namespace, base: CadetConfig, out: Path) -> dict[str, Any]:
     conds = {"clean": base, "direct": base.replace(variant="direct_gp_update"), "gated": base}
     res_all: dict[str, Any] = {}
     eps = base.settle_error_mm
     for name, cfg in conds.items():
-        specs = [
-            TrialSpec(
-                scenario=args.scenario,
-                mode="coupled",
-                seed=args.seed_offset + 1000 + i,
-                config=cfg,
-                max_cycles=args.max_cycles,
-                controller="cadet",
-            )
-            for i in range(args.trials)
-        ]
+        specs = coupled_specs(args, cfg, {})
         tag = f"contamination_{name}"
         res = (
             run_suite(specs, out=out, tag=tag, **suite_kwargs(args))
@@ -280,20 +294,11 @@ def switches(args: argparse.Namespace, base: CadetConfig, out: Path) -> dict[str
     for kind, (over, t_event) in events.items():
         for eps in (0.0, args.transition_epsilon):
             cfg = base.replace(transition_epsilon=eps)
-            specs = [
-                TrialSpec(
-                    scenario=args.scenario,
-                    mode="coupled",
-                    seed=args.seed_offset + 1000 + i,
-                    config=cfg,
-                    max_cycles=args.max_cycles,
-                    scenario_overrides=over,
-                    # the release is scheduled: a trial that went quiet while
-                    # blocked must still be running when it comes
-                    early_stop=kind != "obstacle" or math.isinf(args.release_time),
-                )
-                for i in range(args.trials)
-            ]
+            # the release is scheduled: a trial that went quiet while blocked
+            # must still be running when it comes
+            specs = coupled_specs(
+                args, cfg, over, early_stop=kind != "obstacle" or math.isinf(args.release_time)
+            )
             res = run_suite(specs, out=out, tag=f"switch_{kind}_eps{eps:g}", **suite_kwargs(args))
             table[f"{kind}_eps{eps:g}"] = {
                 "event": kind,
@@ -329,19 +334,7 @@ def transient_block(args: argparse.Namespace, base: CadetConfig, out: Path) -> d
     ]
     table: dict[str, Any] = {}
     for label, controller, cfg in runs:
-        specs = [
-            TrialSpec(
-                scenario=args.scenario,
-                mode="coupled",
-                seed=args.seed_offset + 1000 + i,
-                config=cfg,
-                max_cycles=args.max_cycles,
-                scenario_overrides=over,
-                controller=controller,
-                early_stop=False,
-            )
-            for i in range(args.trials)
-        ]
+        specs = coupled_specs(args, cfg, over, controller=controller, early_stop=False)
         res = run_suite(specs, out=out, tag=f"transient_{label}", **suite_kwargs(args))
         table[label] = {
             "controller": controller,
