@@ -250,15 +250,21 @@ def config_from_mapping(data: dict[str, Any], *, source: str = "config") -> Cade
     return CadetConfig(**data)
 
 
-def load_config(path: str | Path, base: CadetConfig | None = None) -> CadetConfig:
-    """Load a TOML file (``[controller]`` table, or top level) over ``base``."""
+def read_toml(path: str | Path) -> dict[str, Any]:
+    """The parsed TOML file; ValueError naming the file when unreadable or malformed."""
     path = Path(path)
     try:
-        data = tomllib.loads(path.read_text())
+        return tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as exc:
         raise ValueError(f"{path}: malformed TOML: {exc}") from exc
     except OSError as exc:
         raise ValueError(f"{path}: cannot read: {exc}") from exc
+
+
+def load_config(path: str | Path, base: CadetConfig | None = None) -> CadetConfig:
+    """Load a TOML file (``[controller]`` table, or top level) over ``base``."""
+    path = Path(path)
+    data = read_toml(path)
     table = data.get("controller", data)
     if not isinstance(table, dict):
         raise ValueError(f"{path}: [controller] must be a table")

@@ -184,7 +184,6 @@ class CadetController:
         self._prev: Observation | None = None
         self._last_u = np.zeros(self.m)
         self._excite_pending: Array | None = None  # second half of an excitation pair
-        self._excite_count = 0
 
     @property
     def settled(self) -> bool:
@@ -242,10 +241,13 @@ class CadetController:
             cmd = self._emit(self.initial_probes.next(), KIND_PROBE, p, status="initial")
         elif self.belief.entropy() > self.config.entropy_threshold and self.config.policy != "none":
             cmd = self._probe(g, p, obs.grasp_offset_mm)
-        elif self.config.excite_coupling and self._excitation_direction(g, p) is not None:
-            cmd = self._excite(g, p, obs.grasp_offset_mm)
         else:
-            cmd = self._task(g, p, obs.grasp_offset_mm)
+            M0 = self._control_jacobian(g)
+            v = self._excitation_direction(M0, p) if self.config.excite_coupling else None
+            if v is None:
+                cmd = self._task(M0, p, obs.grasp_offset_mm)
+            else:
+                cmd = self._excite(v, p, obs.grasp_offset_mm)
         self._last_u = cmd.u.copy()
         return cmd
 
@@ -368,14 +370,18 @@ class CadetController:
         return mu_J, var_J
 
     # ---------------------------------------------------------------- actions
-    def _task_jacobian(self, g: Array) -> tuple[Array, float]:
-        """M_t = w_t μ_t(g_t) Ĵ_g,t (eq. qp) and the weight w_t used.
+    def _control_jacobian(self, g: Array) -> Array:
+        """μ_t(g_t) Ĵ_g,t: the unweighted local control Jacobian of eq. (qp)."""
+        mu_J, _ = self._coupling(g)
+        assert self.proxy_jacobian is not None
+        return mu_J @ self.proxy_jacobian.J
+
+    def _task_jacobian(self, M0: Array) -> tuple[Array, float]:
+        """M_t = w_t μ_t(g_t) Ĵ_g,t (eq. qp) from ``M0`` = μ_t Ĵ_g, and the weight w_t used.
 
         w_t = b_t(τ=1) (the paper); 1 for ``no_mode_conditioning``;
         𝟙[argmax b = 1] for ``hard_mode_mpc``.
         """
-        mu_J, _ = self._coupling(g)
-        assert self.proxy_jacobian is not None
         variant = self.config.variant
         if variant == "no_mode_conditioning":
             w = 1.0
@@ -383,9 +389,9 @@ class CadetController:
             w = 1.0 if self.belief.map_mode() == 1 else 0.0
         else:
             w = float(self.belief.probs[1])
-        return w * (mu_J @ self.proxy_jacobian.J), w
+        return w * M0, w
 
-    def _excitation_direction(self, g: Array, p: Array) -> Array | None:
+    def _excitation_direction(self, M0: Array, p: Array) -> Array | None:
         """The unit action direction the coupling model cannot yet predict, or None.
 
         ``excite_coupling`` (a departure; off = Algorithm 1): when the belief is
@@ -406,24 +412,17 @@ class CadetController:
             return None
         if float(shape_error(p, self.p_desired)) <= self.config.settle_error_mm:
             return None
-        mu_J, _ = self._coupling(g)
-        assert self.proxy_jacobian is not None
-        M0 = mu_J @ self.proxy_jacobian.J
-        if not np.all(np.isfinite(M0)):
+        if M0.size == 0 or not np.all(np.isfinite(M0)):
             return None
         _, sv, Vt = np.linalg.svd(M0)
-        if sv.size == 0:
-            return None
         if sv[0] <= 1e-9:
             return None  # no estimate yet: the GP window is still filling
-        if sv[-1] >= EXCITE_RATIO * sv[0] and sv.size >= self.m:
+        if sv.size >= self.m and sv[-1] >= EXCITE_RATIO * sv[0]:
             return None
         return Vt[-1]
 
-    def _excite(self, g: Array, p: Array, offset: Array) -> Command:
-        """Probe the unlearnt direction (see :meth:`_excitation_direction`), as a (v, −v) pair."""
-        v = self._excitation_direction(g, p)
-        assert v is not None
+    def _excite(self, v: Array, p: Array, offset: Array) -> Command:
+        """Probe the unlearnt direction ``v`` (:meth:`_excitation_direction`) as a (v, −v) pair."""
         if self._excite_pending is None:
             u = self.config.probe_magnitude_mm * v
             if np.any(np.abs(np.asarray(offset) + u) > self.config.workspace_mm):
@@ -432,7 +431,6 @@ class CadetController:
         else:
             u = self.config.probe_magnitude_mm * v
             self._excite_pending = None
-            self._excite_count += 1
         self.settlement.reset()
         self.excitations += 1
         return self._emit(u, KIND_PROBE, p, status="excite")
@@ -457,7 +455,7 @@ class CadetController:
     def _probe(self, g: Array, p: Array, offset: Array) -> Command:
         """Information-guided probe ⟂ the task direction (eq. eig_action)."""
         assert self.prober is not None
-        M, _ = self._task_jacobian(g)
+        M, _ = self._task_jacobian(self._control_jacobian(g))
         grad = M.T @ (self.p_desired - p)
         task_dir = grad if np.linalg.norm(grad) > 1e-9 else None
         mu_J, var_J = self._coupling(g)
@@ -471,11 +469,11 @@ class CadetController:
         self.probes += 1
         return self._emit(u, KIND_PROBE, p, status=self.config.policy, score=choice.score)
 
-    def _task(self, g: Array, p: Array, offset: Array) -> Command:
+    def _task(self, M0: Array, p: Array, offset: Array) -> Command:
         """Belief-weighted MPC (eq. qp) and the settlement test (eq. settlement_condition)."""
         from ocp import MPCProblem
 
-        M, w = self._task_jacobian(g)
+        M, w = self._task_jacobian(M0)
         problem = MPCProblem(
             p_t=p,
             p_d=self.p_desired,

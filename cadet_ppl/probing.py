@@ -124,6 +124,19 @@ def _check_actions(U: Any, m: int) -> Array:
     return a
 
 
+def _check_inputs(
+    likelihood: CompiledLikelihood, belief_probs: Any, U: Any, mu_J: Any, var_J: Any
+) -> tuple[Array, Array, Array, Array]:
+    """The validated (b, U, μ_J, var_J) every scoring function starts from."""
+    n_g, n_p = likelihood.proxy.n_g, likelihood.n_p
+    return (
+        _check_belief(belief_probs),
+        _check_actions(U, likelihood.proxy.m),
+        _check_matrix("mu_J", mu_J, (n_p, n_g)),
+        _check_matrix("var_J", var_J, (n_p, n_g), nonneg=True),
+    )
+
+
 # --------------------------------------------------------------- candidates
 def candidate_directions(
     m: int,
@@ -187,11 +200,8 @@ def moment_matched_entropy(
         (N_c,) scores in nats.
     """
     proxy = likelihood.proxy
-    b = _check_belief(belief_probs)
-    U = _check_actions(U, proxy.m)
+    b, U, mu_J, var_J = _check_inputs(likelihood, belief_probs, U, mu_J, var_J)
     n_g, n_p = proxy.n_g, likelihood.n_p
-    mu_J = _check_matrix("mu_J", mu_J, (n_p, n_g))
-    var_J = _check_matrix("var_J", var_J, (n_p, n_g), nonneg=True)
     S, R, lam = proxy.Sigma_n, likelihood.R, float(proxy.lambda_b)
     b0, b1, b2 = b
     n = n_g + n_p
@@ -293,12 +303,7 @@ def mutual_information(
     Returns:
         (N_c,) estimates in nats.
     """
-    proxy = likelihood.proxy
-    b = _check_belief(belief_probs)
-    U = _check_actions(U, proxy.m)
-    n_g, n_p = proxy.n_g, likelihood.n_p
-    mu_J = _check_matrix("mu_J", mu_J, (n_p, n_g))
-    var_J = _check_matrix("var_J", var_J, (n_p, n_g), nonneg=True)
+    b, U, mu_J, var_J = _check_inputs(likelihood, belief_probs, U, mu_J, var_J)
     if isinstance(n_samples, bool) or not isinstance(n_samples, (int, np.integer)) or n_samples < 2:
         raise ValueError(f"n_samples={n_samples!r}: expected an integer >= 2")
     return _mutual_information(
@@ -428,11 +433,9 @@ def mutual_information_bruteforce(
     (τ, 𝒴). Slow (a Python loop over points): for tests.
     """
     proxy = likelihood.proxy
-    b = _check_belief(belief_probs)
-    u = _check_actions(u, proxy.m)[0]
+    b, U1, mu_J, var_J = _check_inputs(likelihood, belief_probs, u, mu_J, var_J)
+    u = U1[0]
     n_g, n_p = proxy.n_g, likelihood.n_p
-    mu_J = _check_matrix("mu_J", mu_J, (n_p, n_g))
-    var_J = _check_matrix("var_J", var_J, (n_p, n_g), nonneg=True)
     L_n = np.linalg.cholesky(proxy.Sigma_n)
     L_R = np.linalg.cholesky(likelihood.R)
     mean_g = proxy.nominal_mean(u)

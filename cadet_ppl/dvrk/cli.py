@@ -17,12 +17,12 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-import tomllib
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from cadet_ppl.config import read_toml
 from cadet_ppl.dvrk.config import DvrkConfig, dvrk_config_from_mapping
 
 
@@ -91,12 +91,7 @@ def fake_main(argv: list[str]) -> int:
 
 
 def _load(path: Path) -> tuple[DvrkConfig, dict[str, Any]]:
-    try:
-        data = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise ValueError(f"{path}: malformed TOML: {exc}") from exc
-    except OSError as exc:
-        raise ValueError(f"{path}: cannot read: {exc}") from exc
+    data = read_toml(path)
     controller = data.pop("controller", {})
     return dvrk_config_from_mapping(data.get("dvrk", data), source=str(path)), controller
 

@@ -43,12 +43,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from cadet_ppl.config import read_toml
 
 FEATURE_SOURCES = ("sim2d", "video")
 
@@ -319,11 +320,5 @@ def dvrk_config_from_mapping(data: dict[str, Any], *, source: str = "dvrk config
 
 def load_dvrk_config(path: str | Path) -> DvrkConfig:
     """Load ``dvrk.toml`` (a ``[dvrk]`` table, or the top level)."""
-    path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise ValueError(f"{path}: malformed TOML: {exc}") from exc
-    except OSError as exc:
-        raise ValueError(f"{path}: cannot read: {exc}") from exc
+    data = read_toml(path)
     return dvrk_config_from_mapping(data.get("dvrk", data), source=str(path))
