@@ -168,7 +168,8 @@ class CadetConfig:
             broyden_min_step_mm=1e-3,
         )
         literal.update(changes)
-        literal.setdefault("jacobian_min_pairs", literal.get("jacobian_window", 10))
+        window = literal.get("jacobian_window", cls.__dataclass_fields__["jacobian_window"].default)
+        literal.setdefault("jacobian_min_pairs", window)
         return cls(**literal)
 
     def replace(self, **changes: Any) -> CadetConfig:
