@@ -151,7 +151,9 @@ class ModeBelief:
         if self.backend == "pyro":
             from cadet_ppl.scm import ScmParameters
 
-            self._scm_params = ScmParameters.from_proxy(likelihood.proxy, likelihood.R)
+            self._scm_params = ScmParameters.from_proxy(
+                likelihood.proxy, likelihood.R, likelihood.eiv_var
+            )
 
     # ------------------------------------------------------------------ updates
 

@@ -84,6 +84,16 @@ class CadetConfig:
     poor early Jacobian flip a Coupled belief."""
     target_noise_floor_mm: float = 0.05
     """Lower bound (mm) on an estimated R_noise standard deviation."""
+    eiv_noise_mm: float = 0.0
+    """σ_e (mm): tracking-noise std of each measured Δg coordinate, carried through
+    the Jacobian into the Coupled likelihood (an errors-in-variables term
+    σ_e² μ_J μ_Jᵀ added to Σ_p,1 in eq. L=1, in the belief update, the Pyro model
+    and the probe scores). 0 (the default) is the paper's eq. L=1, which treats
+    the measured Δg as exact. Departure when > 0: the principled form of what
+    ``belief_min_action_mm`` sidesteps. Tuning seeds, pancreas_hard, mode
+    identification with σ_e = 0.3 mm: ``CadetConfig.paper()`` 73.3 → 85.0 %
+    (Coupled 55 → 100 %, Decoupled 75 → 60 %); the defaults 95.0 → 96.7 %, with
+    coupled manipulation and GP contamination unchanged; see the README."""
     excite_coupling: bool = True
     """Probe an action direction the learnt coupling cannot move the target along
     (a rank-deficient μ_t Ĵ_g) while the belief is confidently Coupled and the
@@ -166,6 +176,7 @@ class CadetConfig:
             excite_coupling=False,
             response_action="commanded",
             broyden_min_step_mm=1e-3,
+            eiv_noise_mm=0.0,
         )
         literal.update(changes)
         window = literal.get("jacobian_window", cls.__dataclass_fields__["jacobian_window"].default)
@@ -237,9 +248,10 @@ def _check_config(c: CadetConfig) -> None:
         raise bad("control_weight_scale", "'absolute' or 'jacobian'")
     if c.target_noise_source not in ("config", "initial_probes"):
         raise bad("target_noise_source", "'config' or 'initial_probes'")
-    v = c.belief_min_action_mm
-    if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v) or v < 0:
-        raise bad("belief_min_action_mm", "a finite number >= 0")
+    for name in ("belief_min_action_mm", "eiv_noise_mm"):
+        v = getattr(c, name)
+        if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v) or v < 0:
+            raise bad(name, "a finite number >= 0")
 
 
 def config_from_mapping(data: dict[str, Any], *, source: str = "config") -> CadetConfig:

@@ -333,7 +333,7 @@ class CadetController:
         if self.config.target_noise_source == "initial_probes":
             dps = np.array([b[2] for b in self.buffer])
             self.R = estimate_target_noise(us, dps, self.config.target_noise_floor_mm)
-        self.likelihood = CompiledLikelihood(proxy, self.R)
+        self.likelihood = CompiledLikelihood(proxy, self.R, self.config.eiv_noise_mm**2)
         self.belief.set_likelihood(self.likelihood)
         self.prober = Prober(
             self.likelihood,

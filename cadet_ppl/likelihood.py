@@ -8,7 +8,8 @@ Pyro's enumeration to 1e-9.
 Notation (docstrings map symbols): ``u`` (m,) action, ``dg`` = Δg (n_g,),
 ``dp`` = Δp (n_p,), ``mu_J`` = μ_t(g_t) (n_p, n_g) GP posterior mean of the
 adhesion Jacobian, ``var_J`` (n_p, n_g) its element-wise posterior variances,
-``R`` = R_noise (n_p, n_p).
+``R`` = R_noise (n_p, n_p), ``eiv_var`` = σ_e² (mm²) the optional
+errors-in-variables variance of each measured Δg coordinate (0: the paper).
 """
 
 from __future__ import annotations
@@ -49,9 +50,18 @@ class CompiledLikelihood:
 
     with Σ_p,1 = Σ^GP_p(Δg) + R_noise and Σ_p,0 = Σ_p,2 = R_noise.
     Factorisations of Σ_n and R are computed once here.
+
+    ``eiv_var`` = σ_e² > 0 (a departure; 0 is the paper's eq. L=1) treats the
+    measured Δg as the true proxy response plus tracking noise N(0, σ_e² I),
+    which eq. L=1 feeds through the Jacobian: Σ_p,1 gains σ_e² μ_J μ_Jᵀ (the
+    errors-in-variables term; see :meth:`coupled_noise`).
     """
 
-    def __init__(self, proxy: ProxyResponse, R: Array) -> None:
+    def __init__(self, proxy: ProxyResponse, R: Array, eiv_var: float = 0.0) -> None:
+        eiv_var = float(eiv_var)
+        if not (np.isfinite(eiv_var) and eiv_var >= 0.0):
+            raise ValueError(f"eiv_var={eiv_var!r}: expected a finite variance >= 0 (mm²)")
+        self.eiv_var = eiv_var
         R = np.asarray(R, dtype=float)
         n_p = R.shape[0] if R.ndim == 2 else -1
         if R.ndim != 2 or R.shape != (n_p, n_p) or not np.all(np.isfinite(R)):
@@ -84,6 +94,17 @@ class CompiledLikelihood:
     def n_p(self) -> int:
         return int(self.R.shape[0])
 
+    def coupled_noise(self, mu_J: Array) -> Array:
+        """The Δg-independent part of Σ_p,1: R_noise + σ_e² μ_J μ_Jᵀ (just R for σ_e = 0).
+
+        With Δg measured as Δg* + ε, ε ~ N(0, σ_e² I), the Coupled residual
+        Δp − μ_J Δg carries −μ_J ε (to first order; σ_e² σ²_ij terms dropped).
+        """
+        if self.eiv_var == 0.0:
+            return self.R
+        mu_J = np.asarray(mu_J, dtype=float)
+        return self.R + self.eiv_var * (mu_J @ mu_J.T)
+
     def log_likelihoods(self, u: Array, dg: Array, dp: Array, mu_J: Array, var_J: Array) -> Array:
         """Per-mode log-likelihoods, shape (3,), for one observation (eq. bayes input).
 
@@ -103,7 +124,7 @@ class CompiledLikelihood:
         # target factor for τ = 1: N(Δp; μ_J Δg, Σ^GP(Δg) + R)
         resid = dp - np.asarray(mu_J) @ dg
         gp_diag = (dg * dg) @ np.asarray(var_J).T
-        if self.R_is_diagonal:
+        if self.R_is_diagonal and self.eiv_var == 0.0:
             # target factor for τ = 0, 2: N(Δp; 0, R) with diagonal R
             lp_null = -0.5 * (float((dp * dp) @ self._inv_r_diag) + self._const_R)
             v = self._r_diag + gp_diag
@@ -113,7 +134,7 @@ class CompiledLikelihood:
         else:
             zp = self._W_R @ dp
             lp_null = -0.5 * (float(zp @ zp) + self._const_R)
-            L1 = np.linalg.cholesky(self.R + np.diag(gp_diag))
+            L1 = np.linalg.cholesky(self.coupled_noise(mu_J) + np.diag(gp_diag))
             z1 = np.linalg.solve(L1, resid)
             lp1 = -0.5 * (
                 float(z1 @ z1) + 2.0 * float(np.sum(np.log(np.diag(L1)))) + self.n_p * LOG_2PI
@@ -145,10 +166,12 @@ class CompiledLikelihood:
         if mu_J.ndim == 2:
             resid = dp - dg @ mu_J.T
             gp_diag = (dg * dg) @ var_J.T
+            R1 = self.coupled_noise(mu_J)
         else:
             resid = dp - np.einsum("kij,kj->ki", mu_J, dg)
             gp_diag = np.einsum("kij,kj->ki", var_J, dg * dg)
-        cov1 = self.R + gp_diag[:, :, None] * np.eye(self.n_p)
+            R1 = self.R + self.eiv_var * np.einsum("kij,klj->kil", mu_J, mu_J)
+        cov1 = R1 + gp_diag[:, :, None] * np.eye(self.n_p)
         L1 = np.linalg.cholesky(cov1)
         z1 = np.linalg.solve(L1, resid[:, :, None])[:, :, 0]
         lp1 = -0.5 * (
@@ -165,7 +188,8 @@ class CompiledLikelihood:
         exactly Gaussian. Mode 1 is Gaussian in Δg and conditionally Gaussian in
         Δp with a Δg-dependent covariance; its moments are exact:
         Cov[Δp] = μ_J Σ_n μ_Jᵀ + E[Σ^GP(Δg)] + R with
-        E[Δg_j²] = (A_n u)_j² + (Σ_n)_jj, and Cov[Δg, Δp] = Σ_n μ_Jᵀ.
+        E[Δg_j²] = (A_n u)_j² + (Σ_n)_jj, and Cov[Δg, Δp] = Σ_n μ_Jᵀ
+        (R is :meth:`coupled_noise` when ``eiv_var`` > 0).
         """
         mean_g = self.proxy.nominal_mean(u)
         mu_J = np.asarray(mu_J, dtype=float)
@@ -184,5 +208,7 @@ class CompiledLikelihood:
         covs[1, :n_g, :n_g] = S
         covs[1, :n_g, n_g:] = S @ mu_J.T
         covs[1, n_g:, :n_g] = mu_J @ S
-        covs[1, n_g:, n_g:] = mu_J @ S @ mu_J.T + np.diag(e_dg2 @ np.asarray(var_J).T) + self.R
+        covs[1, n_g:, n_g:] = (
+            mu_J @ S @ mu_J.T + np.diag(e_dg2 @ np.asarray(var_J).T) + self.coupled_noise(mu_J)
+        )
         return means, covs

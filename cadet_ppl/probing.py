@@ -211,7 +211,11 @@ def moment_matched_entropy(
     C0[:n_g, :n_g] = S
     C0[:n_g, n_g:] = b1 * SmT
     C0[n_g:, :n_g] = b1 * SmT.T
-    C0[n_g:, n_g:] = R + b1 * (mu_J @ SmT + np.diag(var_J @ np.diag(S)))
+    # (Coupled's Δg-independent noise is likelihood.coupled_noise(μ_J): R, plus the
+    # errors-in-variables term σ_e² μ_J μ_Jᵀ when enabled)
+    C0[n_g:, n_g:] = R + b1 * (
+        mu_J @ SmT + np.diag(var_J @ np.diag(S)) + (likelihood.coupled_noise(mu_J) - R)
+    )
     # mean spread Σ_k b_k (μ_k − μ̄)(μ_k − μ̄)ᵀ: with μ_k = [λ_k a; 𝟙[k=1] μ_J a] it is
     # W ⊙ (y yᵀ), y = [a; μ_J a], W's blocks from α_k = λ_k − λ̄, β_k = 𝟙[k=1] − b_1
     a = U @ proxy.A_n.T  # (N_c, n_g) A_n δu
@@ -233,7 +237,9 @@ def moment_matched_entropy(
 
 # --------------------------------------------------------------------- mi
 class _Mode1Cov:
-    """Σ_p,1 = R + diag(gp) for a batch of Δg (eq. L=1): whitening and log-dets."""
+    """Σ_p,1 = R₁ + diag(gp) for a batch of Δg (eq. L=1): whitening and log-dets.
+
+    R₁ is :meth:`CompiledLikelihood.coupled_noise` (R, or R + σ_e² μ_J μ_Jᵀ)."""
 
     def __init__(self, R: Array, r_diag: bool, gp: Array) -> None:
         self.diag = r_diag
@@ -359,6 +365,7 @@ def _expected_posterior_entropy(
     𝒴_ks is mode k's response to each probe built from draw s; returns (N_c,).
     """
     proxy, R = likelihood.proxy, likelihood.R
+    R1 = likelihood.coupled_noise(mu_J)
     lam = (1.0, 1.0, float(proxy.lambda_b))
     r_diag = cache["r_diag"]
     a = U @ proxy.A_n.T  # (C, n_g) nominal mean A_n δu
@@ -384,7 +391,7 @@ def _expected_posterior_entropy(
         lk = lam[k]
         if lk not in covs:  # Σ_p,1(Δg) at Δg = λ_k a + e
             gp = lk * lk * gp_a2[:, None] + 2.0 * lk * gp_ae + gp_e2[None]
-            covs[lk] = _Mode1Cov(R, r_diag, gp)
+            covs[lk] = _Mode1Cov(R1, r_diag and likelihood.eiv_var == 0.0, gp)
         cov1 = covs[lk]
         mean_p1 = lk * aJ[:, None] + eJ[None]  # μ_J Δg, (C, S, n_p)
         logl = np.empty((U.shape[0], eg.shape[0], N_MODES))
@@ -446,7 +453,9 @@ def mutual_information_bruteforce(
     def draw(k: int, eps: Array) -> tuple[Array, Array]:
         dg = scales[k] * mean_g + L_n @ eps[:n_g]
         if k == 1:
-            L1 = np.linalg.cholesky(likelihood.R + np.diag(gp_predictive_cov(var_J, dg)))
+            L1 = np.linalg.cholesky(
+                likelihood.coupled_noise(mu_J) + np.diag(gp_predictive_cov(var_J, dg))
+            )
             return dg, mu_J @ dg + L1 @ eps[n_g:]
         return dg, L_R @ eps[n_g:]
 

@@ -92,6 +92,9 @@ class ScmParameters:
         lambda_b: blocked attenuation λ_b in (0, 1) (eq. L=2).
         R_noise: (n_p, n_p) effective target-response noise covariance (mm²), SPD.
         scale_tril_n: (n_g, n_g) Cholesky factor of Σ_n (derived).
+        eiv_var: σ_e² (mm²) ≥ 0, the errors-in-variables variance of each measured
+            Δg coordinate; adds σ_e² μ_J μ_Jᵀ to the Coupled target covariance
+            (:func:`target_response_dist`). 0, the default, is the paper's eq. L=1.
     """
 
     A_n: Tensor
@@ -99,6 +102,7 @@ class ScmParameters:
     lambda_b: float
     R_noise: Tensor
     scale_tril_n: Tensor | None = None
+    eiv_var: float = 0.0
 
     def __post_init__(self) -> None:
         A = np.asarray(_t(self.A_n).numpy())
@@ -110,6 +114,10 @@ class ScmParameters:
         R = np.asarray(_t(self.R_noise).numpy())
         n_p = R.shape[0] if R.ndim == 2 else -1
         R = _check_matrix("R_noise", R, (n_p, n_p), "an SPD covariance (n_p, n_p)")
+        eiv = float(self.eiv_var)
+        if not (np.isfinite(eiv) and eiv >= 0.0):
+            raise ValueError(f"eiv_var={self.eiv_var!r}: expected a finite variance >= 0 (mm²)")
+        object.__setattr__(self, "eiv_var", eiv)
         lam = float(self.lambda_b)
         if not (0.0 < lam < 1.0):
             raise ValueError(f"lambda_b={self.lambda_b!r}: expected a number in (0, 1)")
@@ -128,9 +136,18 @@ class ScmParameters:
         object.__setattr__(self, "scale_tril_n", torch.linalg.cholesky(_t(S)))
 
     @classmethod
-    def from_proxy(cls, proxy: ProxyResponse, R_noise: ArrayLike) -> ScmParameters:
-        """Build from a fitted :class:`ProxyResponse` (P_n, P_stiff) and R_noise (n_p, n_p)."""
-        return cls(_t(proxy.A_n), _t(proxy.Sigma_n), float(proxy.lambda_b), _t(R_noise))
+    def from_proxy(
+        cls, proxy: ProxyResponse, R_noise: ArrayLike, eiv_var: float = 0.0
+    ) -> ScmParameters:
+        """Build from a fitted :class:`ProxyResponse` (P_n, P_stiff), R_noise (n_p, n_p)
+        and the optional errors-in-variables variance σ_e² (mm²)."""
+        return cls(
+            _t(proxy.A_n),
+            _t(proxy.Sigma_n),
+            float(proxy.lambda_b),
+            _t(R_noise),
+            eiv_var=float(eiv_var),
+        )
 
     @property
     def n_g(self) -> int:
@@ -151,7 +168,8 @@ class ScmParameters:
 
 # --------------------------------------------------------------------------- factors
 # The factor functions read only ``params.A_n``, ``params.scale_tril_n``,
-# ``params.R_noise`` and ``params.mode_scales()``: any object with these (e.g. one
+# ``params.R_noise``, ``params.mode_scales()`` and (if present; 0 otherwise)
+# ``params.eiv_var``: any object with these (e.g. one
 # whose λ_b is a tensor carrying a gradient, as cadet_ppl.hmm uses) works.
 
 
@@ -179,12 +197,17 @@ def target_response_dist(
         \\Sigma^{GP}_p(\\Delta g)_{ii} = \\sum_j \\sigma^2_{ij}\\Delta g_j^2
 
     (independent element-wise GPs, eq. jacobian_gp). ``dg`` (..., n_g); ``mu_J``
-    and ``var_J`` (n_p, n_g) or batched (..., n_p, n_g).
+    and ``var_J`` (n_p, n_g) or batched (..., n_p, n_g). With ``params.eiv_var``
+    = σ_e² > 0 (a departure) the Coupled covariance also has σ_e² μ_J μ_Jᵀ: the
+    tracking noise of the measured Δg carried through the Jacobian.
     """
     coupled = (tau == 1).to(DTYPE).unsqueeze(-1)
     mean = coupled * (mu_J @ dg.unsqueeze(-1)).squeeze(-1)
     gp_var = (var_J @ (dg * dg).unsqueeze(-1)).squeeze(-1)
     cov = params.R_noise + torch.diag_embed(coupled * gp_var)
+    eiv = float(getattr(params, "eiv_var", 0.0))
+    if eiv > 0.0:
+        cov = cov + coupled.unsqueeze(-1) * (eiv * (mu_J @ mu_J.transpose(-1, -2)))
     return dist.MultivariateNormal(mean, covariance_matrix=cov)
 
 
