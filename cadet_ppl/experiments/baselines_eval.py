@@ -20,7 +20,11 @@ the paper's coupling strength, varied by the density of connection nodes).
 * ``average_dtr`` — the mean over trials of each trial's mean α_t over its
   task cycles;
 
-plus ``task_time_s``, ``conv_time_s``, a per-density breakdown and
+plus ``task_time_s``, ``conv_time_s``, ``saturated_fraction`` (the share of
+task commands issued while e > ε_p at the u_max bound: the approach is then
+rate-limited, see :func:`cadet_ppl.experiments.manipulation.task_metrics`), a
+per-density breakdown (success and average DTR per density, which also shows
+how much the density varies the coupling strength of the scene) and
 ``dtr_curve`` (mean α_t against time, the paper's Fig. dtr, as data).
 """
 
@@ -193,8 +197,8 @@ def report(summary: dict[str, Any], densities: list[float]) -> str:
         "Jacobian-based controller / the method's. Paper: SOFA.",
         "",
         "| method | trials | success | paper | conv. speed | paper | avg DTR | paper | "
-        "time to e ≤ ε_p (s) | task time (s) |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "time to e ≤ ε_p (s) | task time (s) | at u_max |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for m, s in summary.items():
         p = ref.get(m, {})
@@ -203,7 +207,7 @@ def report(summary: dict[str, Any], densities: list[float]) -> str:
             f"| {m} | {s['trials']} | {pct(s['success_rate'])} | {pct(p.get('success_rate'))} | "
             f"{cx} | {p.get('conv_speed_x', '–')}× | {pct(s['average_dtr'])} | "
             f"{pct(p.get('average_dtr'))} | {fmt_ms(s['conv_time_s'])} | "
-            f"{fmt_ms(s['task_time_s'])} |"
+            f"{fmt_ms(s['task_time_s'])} | {pct(s.get('saturated_fraction'))} |"
         )
     lines += [
         "",
@@ -218,6 +222,25 @@ def report(summary: dict[str, Any], densities: list[float]) -> str:
             + " | ".join(pct(s["by_density"][f"{d:g}"]["success_rate"]) for d in densities)
             + " |"
         )
+    lines += [
+        "",
+        "Average DTR by adhesion density (does the density vary the coupling strength?):",
+        "",
+        "| method | " + " | ".join(f"density {d:g}" for d in densities) + " |",
+        "|---|" + "---|" * len(densities),
+    ]
+    for m, s in summary.items():
+        lines.append(
+            f"| {m} | "
+            + " | ".join(pct(s["by_density"][f"{d:g}"]["average_dtr"]) for d in densities)
+            + " |"
+        )
+    lines += [
+        "",
+        "at u_max: share of task commands issued while e > ε_p that sit at the u_max "
+        "bound; near 100 % means the approach is rate-limited by the command bound, "
+        "so convergence speed cannot separate the methods.",
+    ]
     lines += [
         "",
         ranking_note(summary, "success_rate", "cadet"),

@@ -13,7 +13,10 @@ Metrics (:func:`task_metrics`, shared with ``cadet eval baselines``):
 * task time — time to settlement (including the N_s settlement cycles), mean
   ± sd over the successful trials;
 * average DTR — per trial the mean α_t over its task cycles, then the mean
-  over trials (the simulator's noise-free α_t).
+  over trials (the simulator's noise-free α_t);
+* at u_max — the share of task commands issued while e > ε_p that sit at the
+  u_max bound (a diagnostic: near 100 % means the approach to p_d is
+  rate-limited, and every controller that points the right way is as fast).
 
 This module also holds the CLI conventions the four manipulation commands
 share (:func:`add_suite_args`, :func:`check_suite_args`).
@@ -136,7 +139,13 @@ def task_metrics(results: list[dict[str, Any]], eps_p: float) -> dict[str, Any]:
         "conv_time_s": mean_sd([conv_time(r, eps_p) for r in results]),
         "final_error_mm": mean_sd([r["final_error_mm"] for r in results]),
         "probes": mean_sd([float(r["probes"]) for r in results]),
+        "saturated_fraction": _mean_or_none([r.get("saturated_fraction") for r in results]),
     }
+
+
+def _mean_or_none(values: list[float | None]) -> float | None:
+    vals = [v for v in values if v is not None]
+    return float(np.mean(vals)) if vals else None
 
 
 def mean_curve(
@@ -253,8 +262,8 @@ def report(summary: dict[str, Any]) -> str:
         "within the time limit. Task time over successful trials. Paper: SOFA.",
         "",
         "| variant | trials | success | paper | task time (s) | paper | avg DTR | paper | "
-        "time to e ≤ ε_p (s) | wall (s) |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "time to e ≤ ε_p (s) | at u_max | wall (s) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for v, s in summary.items():
         p = ref.get(PAPER_VARIANT.get(v, v), {})
@@ -262,7 +271,8 @@ def report(summary: dict[str, Any]) -> str:
             f"| {v} | {s['trials']} | {pct(s['success_rate'])} | {pct(p.get('success_rate'))} | "
             f"{fmt_ms(s['task_time_s'])} | {fmt_pair(p.get('task_time_s'))} | "
             f"{pct(s['average_dtr'])} | {pct(p.get('average_dtr'))} | "
-            f"{fmt_ms(s['conv_time_s'])} | {s['wall_time_s']:.0f} |"
+            f"{fmt_ms(s['conv_time_s'])} | {pct(s.get('saturated_fraction'))} | "
+            f"{s['wall_time_s']:.0f} |"
         )
     lines += ["", ranking_note(summary, "success_rate", "full"), ""]
     return "\n".join(lines) + "\n"

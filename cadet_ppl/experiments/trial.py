@@ -236,6 +236,11 @@ def summarise(
     task_cmd = (cols["kind"] == KINDS.index("task")) & moving
     task = np.zeros_like(task_cmd)
     task[1:] = task_cmd[:-1]
+    # rate limit: the share of task commands issued while e > ε_p that sit at the
+    # u_max bound (the target then approaches p_d as fast as the limits allow,
+    # whatever the controller). Same rule for every controller.
+    far = (cols["kind"] == KINDS.index("task")) & (err > spec.config.settle_error_mm)
+    at_limit = np.max(np.abs(cols["u"]), axis=1) >= spec.config.u_max_mm * (1.0 - 1e-6)
     return {
         "scenario": spec.scenario,
         "seed": spec.seed,
@@ -260,6 +265,7 @@ def summarise(
         "sim_time_s": float(len(err) * period),
         "belief_conv_time_s": conv,
         "average_dtr": float(np.mean(dtr[task])) if task.any() else 0.0,
+        "saturated_fraction": float(np.mean(at_limit[far])) if far.any() else None,
         "engaged_cycles": int(np.sum(cols["engaged"])),
         "wall_time_s": float(wall_s),
         "config": {k: v for k, v in asdict(spec.config).items() if k != "extra"},

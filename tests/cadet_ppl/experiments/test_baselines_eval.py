@@ -33,7 +33,12 @@ def test_tiny_baselines_summary_keys(tmp_path):
         assert {"success_rate", "conv_speed_x", "average_dtr", "dtr_curve"} <= set(s[m])
         assert s[m]["dtr_curve"]["t"]
     assert s["jacobian_based"]["conv_speed_x"] in (1.0, None)
-    assert "conv. speed" in (tmp_path / "report.md").read_text()
+    for m in ("jacobian_based", "cadet"):
+        # the approach from e_0 ≈ 20 mm of the default scene is rate-limited by u_max
+        assert s[m]["saturated_fraction"] is not None and s[m]["saturated_fraction"] > 0.5
+        assert s[m]["by_density"]["0.5"]["average_dtr"] == s[m]["average_dtr"]
+    text = (tmp_path / "report.md").read_text()
+    assert "conv. speed" in text and "Average DTR by adhesion density" in text
     if importlib.util.find_spec("matplotlib"):
         assert (tmp_path / "fig_dtr.png").is_file()
 
