@@ -24,7 +24,10 @@ plus ``task_time_s``, ``conv_time_s``, ``saturated_fraction`` (the share of
 task commands issued while e > ε_p at the u_max bound: the approach is then
 rate-limited, see :func:`cadet_ppl.experiments.manipulation.task_metrics`), a
 per-density breakdown (success and average DTR per density, which also shows
-how much the density varies the coupling strength of the scene) and
+how much the density varies the coupling strength of the scene),
+``paired_cadet_minus`` (CADeT minus the method on the same seed and density:
+mean and 95 % t-interval of the success, average-DTR and time-to-ε_p
+differences, so a tie is told from a difference the trials resolve) and
 ``dtr_curve`` (mean α_t against time, the paper's Fig. dtr, as data).
 """
 
@@ -45,6 +48,8 @@ from cadet_ppl.experiments.manipulation import (
     check_suite_args,
     load_figures,
     mean_curve,
+    paired_differences,
+    paired_table,
     ranking_note,
     suite_kwargs,
     task_metrics,
@@ -147,6 +152,12 @@ def run(args: argparse.Namespace, base: CadetConfig | None = None) -> dict[str, 
             for row in trial_rows(allres, eps)
         ]
         write_csv_atomic(out / method / "trials.csv", rows, TRIAL_COLUMNS + ["adhesion_density"])
+    if "cadet" in per_method:
+        for m, s in summary.items():
+            if m != "cadet":
+                s["paired_cadet_minus"] = paired_differences(
+                    per_method["cadet"], per_method[m], eps, ("seed", "adhesion_density")
+                )
     ref_t = summary[REFERENCE]["conv_time_s"]["mean"]
     for s in summary.values():
         t = s["conv_time_s"]["mean"]
@@ -252,6 +263,9 @@ def report(summary: dict[str, Any], densities: list[float]) -> str:
         ),
         "",
     ]
+    paired = {m: s["paired_cadet_minus"] for m, s in summary.items() if "paired_cadet_minus" in s}
+    if paired:
+        lines += paired_table(paired, "cadet") + [""]
     return "\n".join(lines) + "\n"
 
 

@@ -18,6 +18,10 @@ Metrics (:func:`task_metrics`, shared with ``cadet eval baselines``):
   u_max bound (a diagnostic: near 100 % means the approach to p_d is
   rate-limited, and every controller that points the right way is as fast).
 
+Each variant's summary also has ``paired_full_minus``: full CADeT minus the
+variant on the same seeds (mean and 95 % t-interval per metric,
+:func:`paired_differences`).
+
 This module also holds the CLI conventions the four manipulation commands
 share (:func:`add_suite_args`, :func:`check_suite_args`).
 """
@@ -25,6 +29,7 @@ share (:func:`add_suite_args`, :func:`check_suite_args`).
 from __future__ import annotations
 
 import argparse
+import math
 import time
 from pathlib import Path
 from typing import Any
@@ -143,6 +148,88 @@ def task_metrics(results: list[dict[str, Any]], eps_p: float) -> dict[str, Any]:
     }
 
 
+PAIRED_METRICS = ("success", "average_dtr", "conv_time_s")
+
+
+def _trial_metric(r: dict[str, Any], key: str, eps_p: float) -> float | None:
+    if key == "success":
+        return float(bool(r["success"]))
+    if key == "conv_time_s":
+        return conv_time(r, eps_p)
+    v = r.get(key)
+    return None if v is None else float(v)
+
+
+def paired_differences(
+    ours: list[dict[str, Any]],
+    other: list[dict[str, Any]],
+    eps_p: float,
+    pair_by: tuple[str, ...] = ("seed",),
+) -> dict[str, dict[str, float | int | None]]:
+    """ours − other on the same trials: mean and 95 % t-interval per metric.
+
+    Trials are matched on ``pair_by`` (seed, and the adhesion density in
+    ``cadet eval baselines``); a pair counts for a metric when both values exist
+    (time to e ≤ ε_p: both reached it). ``success`` differences are in
+    [−1, 1] (a rate difference), ``average_dtr`` in DTR units, times in s.
+    """
+    from scipy.stats import t as student_t
+
+    theirs = {tuple(r.get(k) for k in pair_by): r for r in other}
+    out: dict[str, dict[str, float | int | None]] = {}
+    for key in PAIRED_METRICS:
+        d = []
+        for r in ours:
+            o = theirs.get(tuple(r.get(k) for k in pair_by))
+            a = _trial_metric(r, key, eps_p)
+            b = None if o is None else _trial_metric(o, key, eps_p)
+            if a is not None and b is not None:
+                d.append(a - b)
+        v = np.asarray(d, float)
+        if v.size == 0:
+            out[key] = {"mean": None, "ci_low": None, "ci_high": None, "n": 0}
+            continue
+        half = (
+            float(student_t.ppf(0.975, v.size - 1) * v.std(ddof=1) / np.sqrt(v.size))
+            if v.size > 1
+            else math.inf
+        )
+        m = float(v.mean())
+        out[key] = {"mean": m, "ci_low": m - half, "ci_high": m + half, "n": int(v.size)}
+    return out
+
+
+def paired_table(
+    paired: dict[str, dict[str, dict[str, Any]]], ours: str, label: str = "method"
+) -> list[str]:
+    """Markdown rows: ``ours`` minus each other entry, paired over the same trials."""
+
+    def cell(d: dict[str, Any], scale: float, unit: str, digits: int) -> str:
+        if d["mean"] is None:
+            return "–"
+        m, lo, hi = (scale * d[k] for k in ("mean", "ci_low", "ci_high"))
+        # resolved: the interval excludes 0 and the mean is non-zero at this precision
+        resolved = not (lo <= 0.0 <= hi) and round(abs(m), digits) > 0
+        return f"{m:+.{digits}f} {unit} [{lo:+.{digits}f}, {hi:+.{digits}f}]" + (
+            " *" if resolved else ""
+        )
+
+    lines = [
+        f"`{ours}` minus each {label}, paired over the same trials: mean [95 % t-interval]; "
+        "* marks an interval that excludes 0 (a difference the trials resolve) "
+        "with a mean non-zero at the printed precision.",
+        "",
+        f"| {label} | success (pp) | avg DTR (pp) | time to e ≤ ε_p (s) |",
+        "|---|---|---|---|",
+    ]
+    for name, d in paired.items():
+        lines.append(
+            f"| {name} | {cell(d['success'], 100, 'pp', 1)} | "
+            f"{cell(d['average_dtr'], 100, 'pp', 2)} | {cell(d['conv_time_s'], 1, 's', 2)} |"
+        )
+    return lines
+
+
 def _mean_or_none(values: list[float | None]) -> float | None:
     vals = [v for v in values if v is not None]
     return float(np.mean(vals)) if vals else None
@@ -206,6 +293,7 @@ def run(args: argparse.Namespace, base: CadetConfig | None = None) -> dict[str, 
     out = Path(args.out)
     eps = base.settle_error_mm
     summary: dict[str, Any] = {}
+    per_variant: dict[str, list[dict[str, Any]]] = {}
     for variant in args.variant:
         t0 = time.perf_counter()
         results = run_suite(
@@ -220,6 +308,13 @@ def run(args: argparse.Namespace, base: CadetConfig | None = None) -> dict[str, 
         )
         write_csv_atomic(out / variant / "trials.csv", trial_rows(results, eps), TRIAL_COLUMNS)
         summary[variant] = s
+        per_variant[variant] = results
+    if "full" in per_variant:
+        for v, s in summary.items():
+            if v != "full":
+                s["paired_full_minus"] = paired_differences(
+                    per_variant["full"], per_variant[v], eps
+                )
     write_json_atomic(out / "summary.json", summary)
     write_text_atomic(out / "report.md", report(summary))
     if args.figures:
@@ -275,6 +370,9 @@ def report(summary: dict[str, Any]) -> str:
             f"{s['wall_time_s']:.0f} |"
         )
     lines += ["", ranking_note(summary, "success_rate", "full"), ""]
+    paired = {v: s["paired_full_minus"] for v, s in summary.items() if "paired_full_minus" in s}
+    if paired:
+        lines += paired_table(paired, "full", "variant") + [""]
     return "\n".join(lines) + "\n"
 
 

@@ -37,6 +37,8 @@ def test_tiny_baselines_summary_keys(tmp_path):
         # the approach from e_0 ≈ 20 mm of the default scene is rate-limited by u_max
         assert s[m]["saturated_fraction"] is not None and s[m]["saturated_fraction"] > 0.5
         assert s[m]["by_density"]["0.5"]["average_dtr"] == s[m]["average_dtr"]
+    assert "paired_cadet_minus" not in s["cadet"]
+    assert s["jacobian_based"]["paired_cadet_minus"]["average_dtr"]["n"] == 1
     text = (tmp_path / "report.md").read_text()
     assert "conv. speed" in text and "Average DTR by adhesion density" in text
     if importlib.util.find_spec("matplotlib"):

@@ -1,0 +1,61 @@
+"""Paired differences between controllers on the same trials (eval reports)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.stats import ttest_rel
+
+from cadet_ppl.experiments.manipulation import paired_differences, paired_table
+
+
+def trial(seed: int, success: bool, dtr: float, err: list[float], density: float = 1.0):
+    return {
+        "seed": seed,
+        "adhesion_density": density,
+        "success": success,
+        "average_dtr": dtr,
+        "curves": {"t": [0.1 * k for k in range(len(err))], "error": err},
+    }
+
+
+def test_mean_and_interval_match_a_paired_t_test() -> None:
+    rng = np.random.default_rng(0)
+    a_dtr, b_dtr = rng.uniform(0.2, 0.3, 12), rng.uniform(0.2, 0.3, 12)
+    ours = [trial(s, True, a_dtr[s], [9.0, 4.0]) for s in range(12)]
+    other = [trial(s, s % 3 != 0, b_dtr[s], [9.0, 7.0, 4.0]) for s in range(12)]
+    other.append(trial(99, False, 0.0, [9.0]))  # unmatched: ignored
+    d = paired_differences(ours, other, eps_p=5.0)
+    dtr = d["average_dtr"]
+    assert dtr["n"] == 12 and dtr["mean"] == pytest.approx(np.mean(a_dtr - b_dtr))
+    # the 95 % interval excludes 0 exactly when the two-sided paired t-test has p < 0.05
+    p = ttest_rel(a_dtr, b_dtr).pvalue
+    assert (dtr["ci_low"] > 0 or dtr["ci_high"] < 0) == (p < 0.05)
+    assert d["success"]["mean"] == pytest.approx(4 / 12)  # a rate difference
+    assert d["conv_time_s"]["mean"] == pytest.approx(-0.1)  # 0.1 s vs 0.2 s
+    assert d["conv_time_s"]["ci_low"] == pytest.approx(d["conv_time_s"]["ci_high"], abs=1e-12)
+
+
+def test_pairs_on_seed_and_density_and_skips_missing_times() -> None:
+    ours = [trial(1, True, 0.3, [9, 4], 0.2), trial(1, True, 0.5, [9, 4], 1.0)]
+    other = [trial(1, True, 0.1, [9, 8], 1.0), trial(1, True, 0.3, [9, 9], 0.2)]
+    d = paired_differences(ours, other, 5.0, ("seed", "adhesion_density"))
+    assert d["average_dtr"]["mean"] == pytest.approx(0.2) and d["average_dtr"]["n"] == 2
+    assert d["conv_time_s"]["n"] == 0 and d["conv_time_s"]["mean"] is None
+
+
+def test_table_marks_only_resolved_differences() -> None:
+    ours = [trial(s, True, 0.30 + 0.001 * s, [9, 4]) for s in range(6)]
+    other = [trial(s, True, 0.20 + 0.001 * s, [9, 4]) for s in range(6)]
+    same = [trial(s, True, 0.30 + 0.001 * s, [9, 4]) for s in range(6)]
+    rows = paired_table(
+        {
+            "weaker": paired_differences(ours, other, 5.0),
+            "same": paired_differences(ours, same, 5.0),
+        },
+        "cadet",
+    )
+    weaker = next(r for r in rows if r.startswith("| weaker"))
+    same_row = next(r for r in rows if r.startswith("| same"))
+    assert "+10.00 pp" in weaker and weaker.count("*") == 1
+    assert "*" not in same_row
