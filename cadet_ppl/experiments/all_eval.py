@@ -212,6 +212,17 @@ def _headline(results: dict[str, Any]) -> list[str]:
             f"{pct(s['average_dtr'])} | {pct(p.get('success_rate'))} / "
             f"{p.get('conv_speed_x', '–')}× / {pct(p.get('average_dtr'))} |"
         )
+    push = results.get("robustness", {}).get("persistent_block", {})
+    others = [
+        s["final_force_x_cadet"]
+        for k, s in push.items()
+        if k != "cadet" and s["controller"] != "cadet" and s["final_force_x_cadet"] is not None
+    ]
+    if others:
+        rows.append(
+            "| persistent block: final contact force of the baselines × CADeT's | "
+            f"{min(others):.1f}–{max(others):.1f}× | – (§I: compression when blocked) |"
+        )
     return rows
 
 

@@ -1,4 +1,4 @@
-"""``cadet eval robustness`` — GP contamination, reachability, mode switches, transient block.
+"""``cadet eval robustness`` — GP contamination, reachability, mode switches, blocks.
 
 **GP contamination (§VII-E, Fig. gp_contamination).** Coupled trials under
 three conditions: ``clean`` (full CADeT), ``direct`` (``variant =
@@ -36,6 +36,16 @@ mode for 3 consecutive cycles.
 same coupled tasks, obstacle and release for CADeT (ε = 0 and
 ``--transition-epsilon``) and every baseline; success, task time, time to
 e ≤ ε_p and final error as in ``cadet eval baselines``.
+
+**Pushing against a persistent block (beyond the paper's tables; its §I
+motivation).** Blocked trials (the obstacle in place from the start, p_d
+beyond it): "continued manipulation may retract a coupled target but increase
+tissue compression when the target is blocked". Full CADeT, its
+no-mode-conditioning and hard-mode-MPC variants, and every baseline on the same
+seeds, run to the cycle limit. Per controller: the grasper motion commanded
+while the target is engaged (mm), the peak and final target–obstacle contact
+force (sim2d force units, mass·mm/s²) and the final force relative to full
+CADeT's, final error, and (CADeT variants) the Blocked identification.
 
 Seeds: case k, trial i uses ``seed_offset + 1000·k + i`` with k the mode's
 index (decoupled 0, coupled 1, blocked 2), as in ``cadet eval modes``.
@@ -80,7 +90,7 @@ N_CONTAMINATED = 4
 """M: non-Coupled observations injected early (§VII-E)."""
 CONSECUTIVE = 3
 """MAP cycles in a row that count as (re-)identification."""
-PARTS = ("contamination", "reachability", "switches", "transient_block")
+PARTS = ("contamination", "reachability", "switches", "transient_block", "persistent_block")
 WRAPPER = "cadet_ppl.experiments.robustness:contaminate"
 
 
@@ -345,6 +355,55 @@ def transient_block(args: argparse.Namespace, base: CadetConfig, out: Path) -> d
     return table
 
 
+PUSH_VARIANTS = ("full", "no_mode_conditioning", "hard_mode_mpc")
+
+
+def persistent_block(args: argparse.Namespace, base: CadetConfig, out: Path) -> dict[str, Any]:
+    """Every controller pushing against a persistent block (see the module docstring)."""
+    from cadet_ppl.baselines import BASELINES
+
+    runs = [
+        ("cadet" if v == "full" else f"cadet_{v}", "cadet", base.replace(variant=v))
+        for v in PUSH_VARIANTS
+    ]
+    runs += [(name, name, base) for name in BASELINES]
+    table: dict[str, Any] = {}
+    for label, controller, cfg in runs:
+        specs = [
+            TrialSpec(
+                scenario=args.scenario,
+                mode="blocked",
+                seed=args.seed_offset + 1000 * MODES.index("blocked") + i,
+                config=cfg,
+                max_cycles=args.max_cycles,
+                controller=controller,
+                early_stop=False,
+            )
+            for i in range(args.trials)
+        ]
+        res = run_suite(specs, out=out, tag=f"push_{label}", **suite_kwargs(args))
+        table[label] = {
+            "controller": controller,
+            "variant": cfg.variant,
+            "trials": len(res),
+            "engaged": float(np.mean([r["engaged_cycles"] > 0 for r in res])),
+            "identified": (
+                float(np.mean([r["identified_mode"] == "blocked" for r in res]))
+                if controller == "cadet"
+                else None
+            ),
+            "final_error_mm": mean_sd([r["final_error_mm"] for r in res]),
+            "engaged_travel_mm": mean_sd([r["engaged_travel_mm"] for r in res]),
+            "peak_contact_force": mean_sd([r["peak_contact_force"] for r in res]),
+            "final_contact_force": mean_sd([r["final_contact_force"] for r in res]),
+        }
+    ref = table["cadet"]["final_contact_force"]["mean"]
+    for s in table.values():
+        f = s["final_contact_force"]["mean"]
+        s["final_force_x_cadet"] = (f / ref) if (ref and f is not None) else None
+    return table
+
+
 # ---------------------------------------------------------------------- CLI
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
@@ -406,6 +465,7 @@ def run(args: argparse.Namespace, base: CadetConfig | None = None) -> dict[str, 
         "reachability": reachability,
         "switches": switches,
         "transient_block": transient_block,
+        "persistent_block": persistent_block,
     }
     for part in args.part:
         t0 = time.perf_counter()
@@ -532,6 +592,29 @@ def report(summary: dict[str, Any]) -> str:
                 f"| {label} | {eps} | {s['trials']} | {pct(s['engaged'])} | "
                 f"{pct(s['success_rate'])} | {fmt_ms(s['task_time_s'])} | "
                 f"{fmt_ms(s['conv_time_s'], 2)} | {fmt_ms(s['final_error_mm'])} |"
+            )
+        lines.append("")
+    if "persistent_block" in summary:
+        lines += [
+            "## Pushing against a persistent block (beyond the paper's tables)",
+            "",
+            "Blocked trials, p_d beyond the obstacle; same seeds for every controller; "
+            "trials run to the cycle limit. The paper's §I: continued manipulation "
+            "increases tissue compression when the target is blocked. Contact force: "
+            "target–obstacle, sim2d units (mass·mm/s²).",
+            "",
+            "| controller | trials | engaged | Blocked identified | final error (mm) | "
+            "travel while engaged (mm) | peak contact force | final contact force | "
+            "final force × CADeT |",
+            "|---|---|---|---|---|---|---|---|---|",
+        ]
+        for label, s in summary["persistent_block"].items():
+            fx = s["final_force_x_cadet"]
+            lines.append(
+                f"| {label} | {s['trials']} | {pct(s['engaged'])} | {pct(s['identified'])} | "
+                f"{fmt_ms(s['final_error_mm'])} | {fmt_ms(s['engaged_travel_mm'])} | "
+                f"{fmt_ms(s['peak_contact_force'], 0)} | {fmt_ms(s['final_contact_force'], 0)} | "
+                f"{'–' if fx is None else f'{fx:.2f}×'} |"
             )
         lines.append("")
     return "\n".join(lines) + "\n"

@@ -138,6 +138,7 @@ def run_trial(
             "score": d.get("score", math.nan),
             "true_mode": MODES.index(info["mode"]) if info.get("mode") in MODES else -1,
             "engaged": bool(info.get("engaged", False)),
+            "contact_force": float(info.get("contact_force", 0.0)),
             "dtr": float(info.get("dtr", 0.0)),
         }
         snapshot = None
@@ -267,6 +268,13 @@ def summarise(
         "average_dtr": float(np.mean(dtr[task])) if task.any() else 0.0,
         "saturated_fraction": float(np.mean(at_limit[far])) if far.any() else None,
         "engaged_cycles": int(np.sum(cols["engaged"])),
+        # compression against an obstacle (sim2d: the target–obstacle contact force,
+        # mass·mm/s²) and the grasper motion commanded while the target is engaged
+        "peak_contact_force": float(np.max(cols["contact_force"])),
+        "final_contact_force": float(cols["contact_force"][-1]),
+        "engaged_travel_mm": float(
+            np.sum(np.linalg.norm(cols["u"], axis=1)[cols["engaged"].astype(bool)])
+        ),
         "wall_time_s": float(wall_s),
         "config": {k: v for k, v in asdict(spec.config).items() if k != "extra"},
     }

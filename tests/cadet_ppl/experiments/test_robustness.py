@@ -55,10 +55,37 @@ def test_tiny_robustness(tmp_path):
     assert s["contamination"]["direct"]["error_curve"]["mean"]
     assert set(s["reachability"]) == {c for c, _, _ in robustness.REACH_CASES}
     assert len(s["switches"]) == 4
+    assert s["persistent_block"]["cadet"]["trials"] == 1
     text = (tmp_path / "report.md").read_text()
     assert "Reachability" in text and "contamination" in text
     if importlib.util.find_spec("matplotlib"):
         assert (tmp_path / "fig_gp_contamination.png").is_file()
+
+
+def test_persistent_block_cadet_stops_pushing(tmp_path):
+    """Blocked trial: once Blocked is identified, CADeT's belief-weighted gain stops
+    the push; the baselines (and CADeT without mode conditioning) keep compressing."""
+    argv = ["--part", "persistent_block", "--trials", "1", "--max-cycles", "60"]
+    argv += ["--workers", "1", "--no-progress", "--out", str(tmp_path)]
+    assert robustness.main(argv) == 0
+    s = json.loads((tmp_path / "summary.json").read_text())["persistent_block"]
+    assert set(s) == {
+        "cadet",
+        "cadet_no_mode_conditioning",
+        "cadet_hard_mode_mpc",
+        "jacobian_based",
+        "online_gpr",
+        "gp_wrm",
+        "fem_based",
+    }
+    ours = s["cadet"]
+    assert ours["engaged"] == 1.0 and ours["identified"] == 1.0
+    assert ours["final_force_x_cadet"] == 1.0
+    for name in ("cadet_no_mode_conditioning", "jacobian_based", "fem_based"):
+        assert s[name]["final_force_x_cadet"] > 2.0
+        assert s[name]["engaged_travel_mm"]["mean"] > 3 * ours["engaged_travel_mm"]["mean"] + 10
+    assert s["jacobian_based"]["identified"] is None
+    assert "persistent block" in (tmp_path / "report.md").read_text()
 
 
 @pytest.mark.parametrize(
