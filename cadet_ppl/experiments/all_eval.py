@@ -214,13 +214,13 @@ def _headline(results: dict[str, Any]) -> list[str]:
         )
     push = results.get("robustness", {}).get("persistent_block", {})
     others = [
-        s["final_force_x_cadet"]
-        for k, s in push.items()
-        if k != "cadet" and s["controller"] != "cadet" and s["final_force_x_cadet"] is not None
+        s["peak_force_x_cadet"]
+        for s in push.values()
+        if s["controller"] != "cadet" and s["peak_force_x_cadet"] is not None
     ]
     if others:
         rows.append(
-            "| persistent block: final contact force of the baselines × CADeT's | "
+            "| persistent block: peak contact force of the baselines × CADeT's | "
             f"{min(others):.1f}–{max(others):.1f}× | – (§I: compression when blocked) |"
         )
     return rows

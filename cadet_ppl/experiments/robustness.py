@@ -44,8 +44,10 @@ tissue compression when the target is blocked". Full CADeT, its
 no-mode-conditioning and hard-mode-MPC variants, and every baseline on the same
 seeds, run to the cycle limit. Per controller: the grasper motion commanded
 while the target is engaged (mm), the peak and final target–obstacle contact
-force (sim2d force units, mass·mm/s²) and the final force relative to full
-CADeT's, final error, and (CADeT variants) the Blocked identification.
+force (sim2d force units, mass·mm/s²), each relative to full CADeT's (the
+final force is 0 where a controller forced the target around the obstacle,
+so the peak is the measure of compression), final error, and (CADeT
+variants) the Blocked identification.
 
 Seeds: case k, trial i uses ``seed_offset + 1000·k + i`` with k the mode's
 index (decoupled 0, coupled 1, blocked 2), as in ``cadet eval modes``.
@@ -397,10 +399,11 @@ def persistent_block(args: argparse.Namespace, base: CadetConfig, out: Path) -> 
             "peak_contact_force": mean_sd([r["peak_contact_force"] for r in res]),
             "final_contact_force": mean_sd([r["final_contact_force"] for r in res]),
         }
-    ref = table["cadet"]["final_contact_force"]["mean"]
-    for s in table.values():
-        f = s["final_contact_force"]["mean"]
-        s["final_force_x_cadet"] = (f / ref) if (ref and f is not None) else None
+    for which in ("peak", "final"):
+        ref = table["cadet"][f"{which}_contact_force"]["mean"]
+        for s in table.values():
+            f = s[f"{which}_contact_force"]["mean"]
+            s[f"{which}_force_x_cadet"] = (f / ref) if (ref and f is not None) else None
     return table
 
 
@@ -604,17 +607,17 @@ def report(summary: dict[str, Any]) -> str:
             "target–obstacle, sim2d units (mass·mm/s²).",
             "",
             "| controller | trials | engaged | Blocked identified | final error (mm) | "
-            "travel while engaged (mm) | peak contact force | final contact force | "
-            "final force × CADeT |",
-            "|---|---|---|---|---|---|---|---|---|",
+            "travel while engaged (mm) | peak contact force | × CADeT | final contact force | "
+            "× CADeT |",
+            "|---|---|---|---|---|---|---|---|---|---|",
         ]
         for label, s in summary["persistent_block"].items():
-            fx = s["final_force_x_cadet"]
+            px, fx = (s[f"{w}_force_x_cadet"] for w in ("peak", "final"))
             lines.append(
                 f"| {label} | {s['trials']} | {pct(s['engaged'])} | {pct(s['identified'])} | "
                 f"{fmt_ms(s['final_error_mm'])} | {fmt_ms(s['engaged_travel_mm'])} | "
-                f"{fmt_ms(s['peak_contact_force'], 0)} | {fmt_ms(s['final_contact_force'], 0)} | "
-                f"{'–' if fx is None else f'{fx:.2f}×'} |"
+                f"{fmt_ms(s['peak_contact_force'], 0)} | {'–' if px is None else f'{px:.2f}×'} | "
+                f"{fmt_ms(s['final_contact_force'], 0)} | {'–' if fx is None else f'{fx:.2f}×'} |"
             )
         lines.append("")
     return "\n".join(lines) + "\n"

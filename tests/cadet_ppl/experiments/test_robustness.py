@@ -80,9 +80,9 @@ def test_persistent_block_cadet_stops_pushing(tmp_path):
     }
     ours = s["cadet"]
     assert ours["engaged"] == 1.0 and ours["identified"] == 1.0
-    assert ours["final_force_x_cadet"] == 1.0
+    assert ours["final_force_x_cadet"] == ours["peak_force_x_cadet"] == 1.0
     for name in ("cadet_no_mode_conditioning", "jacobian_based", "fem_based"):
-        assert s[name]["final_force_x_cadet"] > 2.0
+        assert s[name]["peak_force_x_cadet"] > 2.0
         assert s[name]["engaged_travel_mm"]["mean"] > 3 * ours["engaged_travel_mm"]["mean"] + 10
     assert s["jacobian_based"]["identified"] is None
     assert "persistent block" in (tmp_path / "report.md").read_text()
