@@ -237,8 +237,9 @@ def report(out: Path, results: dict[str, Any], walls: dict[str, float], n: dict[
         "",
         f"Sizes: {n['modes']} trials per mode (modes), {n['manipulation']} per variant, "
         f"{n['baselines']} per method and adhesion density, {n['robustness']} per "
-        f"robustness case. Wall time: {total / 60:.1f} min "
-        f"({', '.join(f'{k} {v:.0f} s' for k, v in walls.items())}).",
+        f"robustness case. Wall time of this run: {total / 60:.1f} min "
+        f"({', '.join(f'{k} {v:.0f} s' for k, v in walls.items())}; trials already in "
+        "the output directory are resumed, not re-run).",
         "",
         "## Headline",
         "",
