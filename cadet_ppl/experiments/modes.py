@@ -23,6 +23,8 @@ from cadet_ppl.experiments.report import (
     mean_sd,
     paper_reference,
     pct,
+    pct_ci,
+    wilson_interval,
     write_csv_atomic,
     write_json_atomic,
     write_text_atomic,
@@ -92,7 +94,9 @@ def aggregate(results: list[dict[str, Any]], config: CadetConfig) -> dict[str, A
         "lambda_b": config.lambda_b,
         "trials": n,
         "accuracy": float(np.trace(mat) / n) if n else None,
+        "accuracy_ci95": wilson_interval(float(np.trace(mat)), n),
         "blocked_recall": float(norm[2, 2]) if blocked else None,
+        "blocked_recall_ci95": wilson_interval(float(mat[2, 2]), len(blocked)),
         "blocked_to_decoupled": float(norm[2, 0]) if blocked else None,
         "blocked_decoupled_or_undecided": len(undecided) / len(blocked) if blocked else None,
         "confusion": {"labels": labels, "matrix": norm.tolist(), "counts": mat.tolist()},
@@ -281,9 +285,9 @@ def report(suites: dict[str, Any]) -> str:
         "Paper numbers come from SOFA simulations; sim2d is a different plant, so they",
         "are anchors, not values to reproduce to the digit.",
         "",
-        "| policy | λ_b | trials | accuracy | paper | Blocked recall | paper | B→D | "
-        "belief conv. (s) | paper | probes | paper | wall (s) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| policy | λ_b | trials | accuracy | 95 % CI | paper | Blocked recall | 95 % CI | "
+        "paper | B→D | belief conv. (s) | paper | probes | paper | wall (s) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     paper_rows = {"eig": ref["cadet"], "random": ref["random_probing"]}
     lb_ref = {r["lambda_b"]: r for r in paper_reference()["lambda_b_sensitivity"]}
@@ -293,7 +297,8 @@ def report(suites: dict[str, Any]) -> str:
             p = {**lb_ref[s["lambda_b"]], "probe_count": None}
         lines.append(
             f"| {s['policy']} | {s['lambda_b']:g} | {s['trials']} | {pct(s['accuracy'])} | "
-            f"{pct(p.get('accuracy'))} | {pct(s['blocked_recall'])} | "
+            f"{pct_ci(s.get('accuracy_ci95'))} | {pct(p.get('accuracy'))} | "
+            f"{pct(s['blocked_recall'])} | {pct_ci(s.get('blocked_recall_ci95'))} | "
             f"{pct(p.get('blocked_recall'))} | {pct(s['blocked_to_decoupled'])} | "
             f"{fmt_ms(s['belief_conv_time_s'])} | {fmt_pair(p.get('belief_conv_time_s'))} | "
             f"{fmt_ms(s['probe_count'])} | {fmt_pair(p.get('probe_count'))} | "

@@ -41,6 +41,23 @@ def fmt_pair(pair: list[float] | None, digits: int = 1) -> str:
     return "–" if not pair else f"{pair[0]:.{digits}f} ± {pair[1]:.{digits}f}"
 
 
+def wilson_interval(k: float, n: int, z: float = 1.959964) -> tuple[float, float] | None:
+    """95 % Wilson score interval of a proportion k / n (None for n = 0)."""
+    if n <= 0:
+        return None
+    p = k / n
+    denom = 1.0 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    lo = 0.0 if k <= 0 else max(0.0, centre - half)
+    hi = 1.0 if k >= n else min(1.0, centre + half)
+    return lo, hi
+
+
+def pct_ci(ci: list[float] | tuple[float, float] | None) -> str:
+    return "–" if ci is None else f"{100 * ci[0]:.0f}–{100 * ci[1]:.0f} %"
+
+
 def pct(x: float | None) -> str:
     return "–" if x is None else f"{100 * x:.1f} %"
 

@@ -59,3 +59,17 @@ def test_table_marks_only_resolved_differences() -> None:
     same_row = next(r for r in rows if r.startswith("| same"))
     assert "+10.00 pp" in weaker and weaker.count("*") == 1
     assert "*" not in same_row
+
+
+def test_wilson_interval_covers_and_is_bounded() -> None:
+    from cadet_ppl.experiments.report import wilson_interval
+
+    lo, hi = wilson_interval(145, 150)  # 96.7 %
+    assert 0.92 < lo < 0.94 and 0.98 < hi < 0.99
+    assert wilson_interval(0, 10)[0] == 0.0 and wilson_interval(10, 10)[1] == 1.0
+    assert wilson_interval(0, 0) is None
+    # coverage close to 95 % for a moderate proportion
+    rng = np.random.default_rng(0)
+    k = rng.binomial(50, 0.8, size=4000)
+    cover = np.mean([lo <= 0.8 <= hi for lo, hi in (wilson_interval(x, 50) for x in k)])
+    assert 0.93 < cover < 0.97
