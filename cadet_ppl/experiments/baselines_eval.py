@@ -197,6 +197,23 @@ def write_figures(out: Path, summary: dict[str, Any]) -> list[Path]:
     return list(figures.plot_dtr(curves, out / "fig_dtr"))
 
 
+def _density_table(
+    summary: dict[str, Any], densities: list[float], key: str, title: str
+) -> list[str]:
+    """A method × adhesion-density table of one per-density metric (a rate)."""
+    lines = [
+        "",
+        title,
+        "",
+        "| method | " + " | ".join(f"density {d:g}" for d in densities) + " |",
+        "|---|" + "---|" * len(densities),
+    ]
+    for m, s in summary.items():
+        cells = (pct(s["by_density"][f"{d:g}"][key]) for d in densities)
+        lines.append(f"| {m} | " + " | ".join(cells) + " |")
+    return lines
+
+
 def report(summary: dict[str, Any], densities: list[float]) -> str:
     """Table comparison with the project's numbers beside the paper's."""
     ref = {r["method"]: r for r in paper_reference()["baseline_comparison"]}
@@ -220,32 +237,13 @@ def report(summary: dict[str, Any], densities: list[float]) -> str:
             f"{pct(p.get('average_dtr'))} | {fmt_ms(s['conv_time_s'])} | "
             f"{fmt_ms(s['task_time_s'])} | {pct(s.get('saturated_fraction'))} |"
         )
-    lines += [
-        "",
-        "Success rate by adhesion density:",
-        "",
-        "| method | " + " | ".join(f"density {d:g}" for d in densities) + " |",
-        "|---|" + "---|" * len(densities),
-    ]
-    for m, s in summary.items():
-        lines.append(
-            f"| {m} | "
-            + " | ".join(pct(s["by_density"][f"{d:g}"]["success_rate"]) for d in densities)
-            + " |"
-        )
-    lines += [
-        "",
+    lines += _density_table(summary, densities, "success_rate", "Success rate by adhesion density:")
+    lines += _density_table(
+        summary,
+        densities,
+        "average_dtr",
         "Average DTR by adhesion density (does the density vary the coupling strength?):",
-        "",
-        "| method | " + " | ".join(f"density {d:g}" for d in densities) + " |",
-        "|---|" + "---|" * len(densities),
-    ]
-    for m, s in summary.items():
-        lines.append(
-            f"| {m} | "
-            + " | ".join(pct(s["by_density"][f"{d:g}"]["average_dtr"]) for d in densities)
-            + " |"
-        )
+    )
     lines += [
         "",
         "at u_max: share of task commands issued while e > ε_p that sit at the u_max "
