@@ -225,6 +225,29 @@ class DisturbanceConfig:
 
 
 @dataclass(frozen=True)
+class RelaxationConfig:
+    """Stress relaxation of the organs' attachments (viscoelastic anchors).
+
+    Each anchor becomes a standard linear solid: a share ``fraction`` of its
+    stiffness is a Maxwell arm whose rest point creeps towards the node with
+    time constant ``time_s``, the rest stays elastic. A held deformation then
+    relaxes over seconds and the tissue creeps under a zero command. The rest
+    point is updated once per control cycle by the exact decay
+    1 − exp(−T/τ). ``fraction = 0`` (the default) is the purely elastic scene.
+    """
+
+    fraction: float = 0.0
+    """Share of each anchor's stiffness that relaxes, in [0, 1)."""
+    time_s: float = 2.0
+    """Relaxation time constant τ (s)."""
+
+    def __post_init__(self) -> None:
+        if not (0.0 <= self.fraction < 1.0):
+            raise ValueError(f"relaxation.fraction: must be in [0, 1), got {self.fraction}")
+        _positive("relaxation.time_s", self.time_s)
+
+
+@dataclass(frozen=True)
 class RandomizationConfig:
     """Per-trial randomisation ranges (uniform)."""
 
@@ -333,6 +356,8 @@ class Scenario:
     """Per-trial randomisation."""
     events: EventConfig = field(default_factory=EventConfig)
     """Scheduled events."""
+    relaxation: RelaxationConfig = field(default_factory=RelaxationConfig)
+    """Viscoelastic (relaxing) attachments; off by default."""
     simulation: SimulationConfig = field(default_factory=SimulationConfig)
     """Time stepping."""
 

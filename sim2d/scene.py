@@ -70,20 +70,24 @@ class Scene:
         for (i, j), k in zip(setup.edges, setup.edge_k):
             if not (i in grasp and j in grasp):  # two held nodes: the spring does nothing
                 space.add(self._spring(int(i), int(j), float(k)))
+        beta = sc.relaxation.fraction
+        self._relaxing: list[tuple[int, pymunk.DampedSpring]] = []
         for i, k in enumerate(setup.anchor_k):
             if k > 0 and i not in grasp:
-                x = setup.rest[i]
+                x = (float(setup.rest[i][0]), float(setup.rest[i][1]))
+                elastic = float(k) if beta == 0.0 else float(k) * (1.0 - beta)
                 space.add(
                     pymunk.DampedSpring(
-                        self.frame,
-                        self.bodies[i],
-                        (float(x[0]), float(x[1])),
-                        (0.0, 0.0),
-                        0.0,
-                        float(k),
-                        0.0,
+                        self.frame, self.bodies[i], x, (0.0, 0.0), 0.0, elastic, 0.0
                     )
                 )
+                if beta > 0.0:  # the Maxwell arm, whose rest point creeps (see _relax)
+                    arm = pymunk.DampedSpring(
+                        self.frame, self.bodies[i], x, (0.0, 0.0), 0.0, float(k) * beta, 0.0
+                    )
+                    space.add(arm)
+                    self._relaxing.append((i, arm))
+        self._relax_rate = -math.expm1(-sim.control_period_s / sc.relaxation.time_s)
         self.adhesion_springs = [
             self._spring(int(i), int(j), setup.adhesion_k) for i, j in setup.adhesion
         ]
@@ -184,8 +188,19 @@ class Scene:
             self.frame.position = (float(f[0]), float(f[1]))
         self._after_cycle()
 
+    def _relax(self) -> None:
+        """Move each Maxwell arm's rest point towards its node (frame coordinates)."""
+        a = self._relax_rate
+        fx, fy = self.frame.position
+        for i, arm in self._relaxing:
+            x = self._positions[i]
+            r = arm.anchor_a
+            arm.anchor_a = (r[0] + a * (x[0] - fx - r[0]), r[1] + a * (x[1] - fy - r[1]))
+
     def _after_cycle(self) -> None:
         self._positions = np.array([tuple(b.position) for b in self.bodies])
+        if self._relaxing:
+            self._relax()
         ev = self.setup.scenario.events
         released = self.time_s >= ev.obstacle_release_time_s - 1e-9 and bool(
             self.obstacles or self.obstacle_pending
