@@ -184,6 +184,7 @@ class CadetController:
         self._prev: Observation | None = None
         self._last_u = np.zeros(self.m)
         self._excite_pending: Array | None = None  # second half of an excitation pair
+        self._e_t = math.nan  # shape error of this cycle's observation (set once in step)
 
     @property
     def settled(self) -> bool:
@@ -213,6 +214,8 @@ class CadetController:
             )
         self.cycle += 1
         if not (np.all(np.abs(g) < MAX_FEATURE_MM) and np.all(np.abs(p) < MAX_FEATURE_MM)):
+            finite = np.all(np.isfinite(p))
+            self._e_t = float(shape_error(p, self.p_desired)) if finite else math.nan
             self.n_lost += 1
             self._prev = None  # the next response is not attributable to one command
             self._last_u = np.zeros(self.m)
@@ -223,6 +226,7 @@ class CadetController:
                 status="lost_features" if self.n_lost >= MAX_LOST_CYCLES else "skipped_nonfinite",
             )
         self.n_lost = 0
+        self._e_t = float(shape_error(p, self.p_desired))
         if self._prev is not None:
             u_resp = self._response_action(obs)
             if u_resp is not None:
@@ -243,7 +247,7 @@ class CadetController:
             cmd = self._probe(g, p, obs.grasp_offset_mm)
         else:
             M0 = self._control_jacobian(g)
-            v = self._excitation_direction(M0, p) if self.config.excite_coupling else None
+            v = self._excitation_direction(M0) if self.config.excite_coupling else None
             if v is None:
                 cmd = self._task(M0, p, obs.grasp_offset_mm)
             else:
@@ -286,7 +290,7 @@ class CadetController:
         mu_J, var_J = self._coupling(g_prev)
         if float(np.linalg.norm(u)) >= self.config.belief_min_action_mm:
             self.belief.update(u, dg, dp, mu_J, var_J)
-        elif self._away_from_goal(dp):
+        elif self._e_t > self.config.settle_error_mm:
             # a near-passive response carries no evidence, but time passes: while
             # the robot is stalled away from p_d the sticky-HMM predict step still
             # applies (a no-op for ε = 0), so that the belief reopens and a probe
@@ -295,12 +299,6 @@ class CadetController:
             # breaking the settlement window.
             self.belief.predict()
         self._admit(self.belief.probs[1], g_prev, dg, dp)
-
-    def _away_from_goal(self, dp: Array) -> bool:
-        """e_t > ε_p for the target position just observed (p_{t−1} + Δp)."""
-        assert self._prev is not None
-        p = self._prev.target_features + dp
-        return bool(float(shape_error(p, self.p_desired)) > self.config.settle_error_mm)
 
     def _admit(self, b1: float, g_prev: Array, dg: Array, dp: Array) -> None:
         """Confidence-gated coupling update (§IV-B); ablations bypass the gate."""
@@ -391,7 +389,7 @@ class CadetController:
             w = float(self.belief.probs[1])
         return w * M0, w
 
-    def _excitation_direction(self, M0: Array, p: Array) -> Array | None:
+    def _excitation_direction(self, M0: Array) -> Array | None:
         """The unit action direction the coupling model cannot yet predict, or None.
 
         ``excite_coupling`` (a departure; off = Algorithm 1): when the belief is
@@ -410,7 +408,7 @@ class CadetController:
             return self._excite_pending
         if self.belief.probs[1] <= self.config.gp_gate_belief:
             return None
-        if float(shape_error(p, self.p_desired)) <= self.config.settle_error_mm:
+        if self._e_t <= self.config.settle_error_mm:
             return None
         if M0.size == 0 or not np.all(np.isfinite(M0)):
             return None
@@ -435,11 +433,11 @@ class CadetController:
         self.excitations += 1
         return self._emit(u, KIND_PROBE, p, status="excite")
 
-    def _effort_weight(self, M: Array, w: float) -> float:
+    def _effort_weight(self, M0: Array) -> float:
         """r of R = r I in eq. (qp): ``control_weight``, or scaled by the plant's gain.
 
         ``control_weight_scale = "jacobian"`` (default): r = control_weight ·
-        max(σ_max(M / w)², 1e-4) with M / w = μ_t Ĵ_g the unweighted control
+        max(σ_max(M0)², 1e-4) with M0 = μ_t Ĵ_g the unweighted control
         Jacobian, so the MPC's feedback gain in target space does not depend on
         how strongly this tissue transmits (a weak coupling no longer makes the
         MPC deadbeat, nor a strong one timid), while b_t(τ=1) still attenuates the
@@ -448,7 +446,6 @@ class CadetController:
         r = float(self.config.control_weight)
         if self.config.control_weight_scale == "absolute":
             return r
-        M0 = M / w if w > 0 else M
         gain2 = float(np.linalg.norm(M0, 2) ** 2) if M0.size and np.all(np.isfinite(M0)) else 0.0
         return r * max(gain2, EFFORT_GAIN_FLOOR)
 
@@ -480,13 +477,13 @@ class CadetController:
             M=M,
             offset=np.asarray(offset, dtype=float),
             q_weight=1.0,
-            r_weight=self._effort_weight(M, w),
+            r_weight=self._effort_weight(M0),
             u_max=self.u_max,
             workspace=self.config.workspace_mm,
         )
         res = self.planner.solve(problem)
         u = np.asarray(res.u0, dtype=float)
-        if self.settlement.update(float(shape_error(p, self.p_desired)), u):
+        if self.settlement.update(self._e_t, u):
             return self._emit(np.zeros(self.m), KIND_HOLD, p, status="settled", backend=res.backend)
         return self._emit(u, KIND_TASK, p, status=str(res.status), backend=res.backend, weight=w)
 
@@ -510,7 +507,7 @@ class CadetController:
         diag = {
             "belief": probs.copy(),
             "entropy": float(self.belief.entropy()),
-            "error": float(shape_error(p, self.p_desired)) if np.all(np.isfinite(p)) else math.nan,
+            "error": self._e_t,
             "backend": backend,
             "status": status,
             "score": float(score),

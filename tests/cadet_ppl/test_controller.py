@@ -140,9 +140,11 @@ def test_effort_weight_scales_with_the_unweighted_control_jacobian():
     scaled = CadetController(
         CFG.replace(control_weight=2.0), n_g=12, n_p=8, m=2, p_desired=np.zeros(8)
     )
-    # the belief weight b1 = 0.5 scales M, not the effort weight
-    assert scaled._effort_weight(0.5 * M0, 0.5) == pytest.approx(2.0 * 0.09)
-    assert scaled._effort_weight(np.zeros((8, 2)), 0.0) == pytest.approx(2.0 * 1e-4)
+    # the effort weight reads the unweighted μ Ĵ_g; the belief weight b1 scales M only
+    assert scaled._effort_weight(M0) == pytest.approx(2.0 * 0.09)
+    M, w = scaled._task_jacobian(M0)
+    np.testing.assert_allclose(M, w * M0)
+    assert scaled._effort_weight(np.zeros((8, 2))) == pytest.approx(2.0 * 1e-4)
     absolute = CadetController(
         CFG.replace(control_weight=2.0, control_weight_scale="absolute"),
         n_g=12,
@@ -150,7 +152,7 @@ def test_effort_weight_scales_with_the_unweighted_control_jacobian():
         m=2,
         p_desired=np.zeros(8),
     )
-    assert absolute._effort_weight(0.5 * M0, 0.5) == 2.0
+    assert absolute._effort_weight(M0) == 2.0
 
 
 def test_jacobian_min_pairs_reaches_the_gp():
