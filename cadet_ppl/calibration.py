@@ -59,6 +59,7 @@ from pyro import poutine
 from pyro.infer import MCMC, NUTS, SVI, Trace_ELBO, TraceEnum_ELBO
 from pyro.infer.autoguide import AutoDelta, AutoNormal, init_to_median, init_to_value
 
+from cadet_ppl.config import CadetConfig
 from cadet_ppl.hmm import (
     EmissionModel,
     TrialResponses,
@@ -162,7 +163,9 @@ class CalibrationResult:
     def __getitem__(self, name: str) -> ParameterSummary:
         return self.params[name]
 
-    def config_fragment(self, entropy_threshold: float = 0.25) -> dict[str, float]:
+    def config_fragment(
+        self, entropy_threshold: float = CadetConfig.entropy_threshold
+    ) -> dict[str, float]:
         """The ``[controller]`` values: posterior means (ε clipped below 0.5).
 
         ε is left out when the sticky predict step alone would keep the belief's
@@ -394,17 +397,19 @@ def write_fragment(path: Path, result: CalibrationResult, sources: Sequence[str]
     """Write the ``[controller]`` TOML fragment atomically (temporary file, then rename)."""
     import tomli_w
 
-    body = tomli_w.dumps({"controller": result.config_fragment()})
+    fragment = result.config_fragment()
+    body = tomli_w.dumps({"controller": fragment})
     comment = [f"# written by cadet calibrate ({result.method}) from {len(sources)} trial(s):"]
     comment += [f"#   {s}" for s in sources]
     for k in PARAMS:
         s = result[k]
         comment.append(f"# {k}: mean {s.mean:.5g}, 90% interval [{s.lo:.5g}, {s.hi:.5g}]")
-    if "transition_epsilon" not in result.config_fragment():
+    if "transition_epsilon" not in fragment:
         eps = result["switch_prob"].mean
         comment.append(
             f"# transition_epsilon left out: ε = {eps:.3g} alone keeps H(b) >= "
-            f"{switch_entropy_floor(eps):.3f} nat, too close to H_th = 0.25 (constant probing)"
+            f"{switch_entropy_floor(eps):.3f} nat, too close to H_th = "
+            f"{CadetConfig.entropy_threshold:g} (constant probing)"
         )
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp")

@@ -76,8 +76,10 @@ class CadetConfig:
     target_noise_source: str = "config"
     """Where R_noise comes from: "config" (``target_noise_mm``, fixed: the paper's
     form) or "initial_probes" (estimated, like Σ_n, from the N_0 initial responses:
-    the pooled residual variance of a least-squares fit Δp ≈ B u, floored at
-    ``target_noise_floor_mm``; see :func:`estimate_target_noise`). Departure when
+    the variance of the sums of opposite-probe responses, in which the linear
+    response cancels whatever the mode, or else the residual variance of a
+    least-squares fit Δp ≈ B u; floored at ``target_noise_floor_mm``; see
+    :func:`estimate_target_noise`). Departure when
     "initial_probes". Measured on tuning seeds with the other defaults: no better
     than the fixed 0.3 mm (pancreas_hard mode accuracy 93 % either way) and worse
     under GP contamination, where an accurate small R lets one response from a
@@ -179,8 +181,9 @@ class CadetConfig:
             eiv_noise_mm=0.0,
         )
         literal.update(changes)
-        window = literal.get("jacobian_window", cls.__dataclass_fields__["jacobian_window"].default)
-        literal.setdefault("jacobian_min_pairs", window)
+        literal.setdefault(
+            "jacobian_min_pairs", literal.get("jacobian_window", cls.jacobian_window)
+        )
         return cls(**literal)
 
     def replace(self, **changes: Any) -> CadetConfig:

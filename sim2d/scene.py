@@ -75,7 +75,7 @@ class Scene:
         for i, k in enumerate(setup.anchor_k):
             if k > 0 and i not in grasp:
                 x = (float(setup.rest[i][0]), float(setup.rest[i][1]))
-                elastic = float(k) if beta == 0.0 else float(k) * (1.0 - beta)
+                elastic = float(k) * (1.0 - beta)  # exactly k when nothing relaxes
                 space.add(
                     pymunk.DampedSpring(
                         self.frame, self.bodies[i], x, (0.0, 0.0), 0.0, elastic, 0.0

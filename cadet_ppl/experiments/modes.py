@@ -16,7 +16,8 @@ from typing import Any
 
 import numpy as np
 
-from cadet_ppl.config import POLICIES, CadetConfig, load_config
+from cadet_ppl.config import POLICIES, CadetConfig
+from cadet_ppl.experiments.manipulation import base_config
 from cadet_ppl.experiments.report import (
     fmt_ms,
     fmt_pair,
@@ -166,8 +167,7 @@ def run(args: argparse.Namespace, base: CadetConfig | None = None) -> dict[str, 
     import sim2d
 
     sim2d.load_scenario(args.scenario)  # fail before any file is written
-    if base is None:
-        base = load_config(args.config) if getattr(args, "config", None) else CadetConfig()
+    base = base or base_config(args)
     lambdas = list(args.lambda_b) if args.lambda_b else [base.lambda_b]
     out = Path(args.out)
     suites: dict[str, Any] = {}

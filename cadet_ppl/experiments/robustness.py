@@ -210,6 +210,31 @@ def switch_metrics(
     }
 
 
+def mode_specs(
+    args: argparse.Namespace,
+    config: CadetConfig,
+    mode: str,
+    overrides: dict[str, Any],
+    *,
+    controller: str = "cadet",
+    early_stop: bool = True,
+) -> list[TrialSpec]:
+    """The trials of a robustness case in ``mode`` (seeds ``seed_offset + 1000·k + i``)."""
+    return [
+        TrialSpec(
+            scenario=args.scenario,
+            mode=mode,
+            seed=args.seed_offset + 1000 * MODES.index(mode) + i,
+            config=config,
+            max_cycles=args.max_cycles,
+            scenario_overrides=overrides,
+            controller=controller,
+            early_stop=early_stop,
+        )
+        for i in range(args.trials)
+    ]
+
+
 def coupled_specs(
     args: argparse.Namespace,
     config: CadetConfig,
@@ -219,19 +244,9 @@ def coupled_specs(
     early_stop: bool = True,
 ) -> list[TrialSpec]:
     """The Coupled trials of a robustness case (seeds ``seed_offset + 1000 + i``)."""
-    return [
-        TrialSpec(
-            scenario=args.scenario,
-            mode="coupled",
-            seed=args.seed_offset + 1000 + i,
-            config=config,
-            max_cycles=args.max_cycles,
-            scenario_overrides=overrides,
-            controller=controller,
-            early_stop=early_stop,
-        )
-        for i in range(args.trials)
-    ]
+    return mode_specs(
+        args, config, "coupled", overrides, controller=controller, early_stop=early_stop
+    )
 
 
 # --------------------------------------------------------------- the parts
@@ -267,18 +282,9 @@ def reachability(args: argparse.Namespace, base: CadetConfig, out: Path) -> dict
     table: dict[str, Any] = {}
     for case, mode, reachable in REACH_CASES:
         over = {} if reachable else {"reachable": False}
-        specs = [
-            TrialSpec(
-                scenario=args.scenario,
-                mode=mode,
-                seed=args.seed_offset + 1000 * MODES.index(mode) + i,
-                config=base,
-                max_cycles=args.max_cycles,
-                scenario_overrides=over,
-            )
-            for i in range(args.trials)
-        ]
-        res = run_suite(specs, out=out, tag=f"reach_{case}", **suite_kwargs(args))
+        res = run_suite(
+            mode_specs(args, base, mode, over), out=out, tag=f"reach_{case}", **suite_kwargs(args)
+        )
         table[case] = {
             "mode": mode,
             "reachable": reachable,
@@ -371,18 +377,7 @@ def persistent_block(args: argparse.Namespace, base: CadetConfig, out: Path) -> 
     runs += [(name, name, base) for name in BASELINES]
     table: dict[str, Any] = {}
     for label, controller, cfg in runs:
-        specs = [
-            TrialSpec(
-                scenario=args.scenario,
-                mode="blocked",
-                seed=args.seed_offset + 1000 * MODES.index("blocked") + i,
-                config=cfg,
-                max_cycles=args.max_cycles,
-                controller=controller,
-                early_stop=False,
-            )
-            for i in range(args.trials)
-        ]
+        specs = mode_specs(args, cfg, "blocked", {}, controller=controller, early_stop=False)
         res = run_suite(specs, out=out, tag=f"push_{label}", **suite_kwargs(args))
         table[label] = {
             "controller": controller,

@@ -49,7 +49,7 @@ def test_a_held_deformation_creeps_towards_the_relaxed_equilibrium() -> None:
     assert drift[20] > 0.75 * drift[-1]
     assert np.linalg.norm(p[-1] - p[0], axis=-1).mean() > 1.0  # the soft target, more
     # the elastic instant response is unchanged by the split of the anchors
-    g0e, ge, _ = hold_after_step(0.0, cycles=0)
+    _, ge, _ = hold_after_step(0.0, cycles=0)
     np.testing.assert_allclose(g[0], ge[0], atol=0.05)
 
 
