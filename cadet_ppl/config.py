@@ -48,6 +48,14 @@ class CadetConfig:
     no Jacobian (M = 0) for the first ≈ 5 task cycles. Tuning seeds, pancreas_hard:
     time to e ≤ ε_p 1.8 → 1.4 s (Jacobian baseline 1.3 s), mode accuracy 93 → 95 %;
     GP-contamination gated 2.5 → 1.8 s (pancreas)."""
+    gp_outputscale: float = 0.25
+    """s²: prior variance of each adhesion-Jacobian element J_adh,ij (mm/mm)², the
+    GP's signal variance (eq. jacobian_gp; the paper gives none). It also sets how
+    broad the Coupled likelihood of eq. L=1 is before the GP holds data, hence how
+    small a transmission can still be told from Decoupled: an Occam trade-off. The
+    default (prior std 0.5: transmission ratios up to about one) suits the shipped
+    pancreas scenes; a weakly adhered tissue (``pancreas_weak``, DTR 0.05–0.16)
+    needs a prior matched to it (see ``examples/pancreas_weak.toml``)."""
     gp_gate_belief: float = 0.85
     """β_GP: Coupled belief required to admit an observation into the GP (§IV-B)."""
     gp_gate_count: int = 5
@@ -204,6 +212,7 @@ def _check_config(c: CadetConfig) -> None:
         "target_noise_mm",
         "target_noise_floor_mm",
         "control_weight",
+        "gp_outputscale",
         "u_max_mm",
         "workspace_mm",
     ):

@@ -84,7 +84,9 @@ def validate_task(
     u_max_mm: float | None,
     min_m: int = 2,
 ) -> tuple[Array, float]:
-    """Check a task's p_d and command bound; returns (p_d, u_max = min(config, plant))."""
+    """Check a task's p_d and command bound; returns (p_d, u_max = min(config, plant)).
+
+    The workspace half-width is :func:`task_workspace`."""
     p_desired = np.asarray(p_desired, dtype=float)
     if p_desired.shape != (n_p,) or not np.all(np.isfinite(p_desired)):
         raise ValueError(f"p_desired: expected a finite array of shape ({n_p},)")
@@ -94,6 +96,21 @@ def validate_task(
     if not (umax > 0 and math.isfinite(umax)):
         raise ValueError(f"u_max_mm={u_max_mm!r}: expected a finite number > 0")
     return p_desired, float(umax)
+
+
+def task_workspace(config: CadetConfig, workspace_mm: float | None) -> float:
+    """The workspace half-width the controller plans in: min(config, plant) (mm).
+
+    ``workspace_mm`` is the plant's own box (sim2d's ``grasper.workspace_mm``);
+    None when the plant states none. A plant box wider than the config's does
+    not widen the controller's: raise ``CadetConfig.workspace_mm`` for that.
+    """
+    if workspace_mm is None:
+        return float(config.workspace_mm)
+    w = float(workspace_mm)
+    if not (w > 0 and math.isfinite(w)):
+        raise ValueError(f"workspace_mm={workspace_mm!r}: expected a finite number > 0")
+    return min(float(config.workspace_mm), w)
 
 
 class InitialProbes:
@@ -138,6 +155,8 @@ class CadetController:
         p_desired: (n_p,) desired target configuration p_d (mm).
         u_max_mm: the plant's per-cycle command bound; the controller uses
             min(config.u_max_mm, u_max_mm).
+        workspace_mm: the plant's workspace half-width around the grasp start;
+            the controller uses min(config.workspace_mm, workspace_mm).
         seed: the trial seed; all of the controller's randomness flows from it.
     """
 
@@ -150,12 +169,14 @@ class CadetController:
         m: int,
         p_desired: Array,
         u_max_mm: float | None = None,
+        workspace_mm: float | None = None,
         seed: int = 0,
         planner: Any | None = None,
     ) -> None:
         self.p_desired, self.u_max = validate_task(
             config, n_p=n_p, m=m, p_desired=p_desired, u_max_mm=u_max_mm
         )
+        self.workspace = task_workspace(config, workspace_mm)
         self.config = config
         self.n_g, self.n_p, self.m = int(n_g), int(n_p), int(m)
         self.rng = trial_rng(seed)
@@ -165,7 +186,11 @@ class CadetController:
             None, backend=config.belief_backend, transition_epsilon=config.transition_epsilon
         )
         self.gp = AdhesionJacobianGP(
-            self.n_g, self.n_p, window=config.jacobian_window, min_pairs=config.jacobian_min_pairs
+            self.n_g,
+            self.n_p,
+            window=config.jacobian_window,
+            min_pairs=config.jacobian_min_pairs,
+            outputscale=config.gp_outputscale,
         )
         self.gate = CoupledGate(config.gp_gate_belief, config.gp_gate_count)
         self.buffer: list[tuple[Array, Array, Array, Array]] = []  # (u, Δg, Δp, g_prev)
@@ -423,7 +448,7 @@ class CadetController:
         """Probe the unlearnt direction ``v`` (:meth:`_excitation_direction`) as a (v, −v) pair."""
         if self._excite_pending is None:
             u = self.config.probe_magnitude_mm * v
-            if np.any(np.abs(np.asarray(offset) + u) > self.config.workspace_mm):
+            if np.any(np.abs(np.asarray(offset) + u) > self.workspace):
                 u = -u
             self._excite_pending = -u / self.config.probe_magnitude_mm
         else:
@@ -460,7 +485,7 @@ class CadetController:
         u = np.asarray(choice.u, dtype=float)
         # a probe that would leave the workspace is mirrored (same information
         # under the linear response model, opposite displacement)
-        if np.any(np.abs(np.asarray(offset) + u) > self.config.workspace_mm):
+        if np.any(np.abs(np.asarray(offset) + u) > self.workspace):
             u = -u
         self.settlement.reset()  # a probe cycle breaks the consecutive run
         self.probes += 1
@@ -479,7 +504,7 @@ class CadetController:
             q_weight=1.0,
             r_weight=self._effort_weight(M0),
             u_max=self.u_max,
-            workspace=self.config.workspace_mm,
+            workspace=self.workspace,
         )
         res = self.planner.solve(problem)
         u = np.asarray(res.u0, dtype=float)

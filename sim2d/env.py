@@ -93,6 +93,7 @@ class IndirectManipulationEnv(gym.Env):
         self.render_mode = render_mode
         sc = self.scenario
         self.u_max_mm = float(sc.grasper.u_max_mm)
+        self.workspace_mm = float(sc.grasper.workspace_mm)
         self.control_period_s = float(sc.simulation.control_period_s)
         n_g, n_p = len(sc.features.proxy_nodes), len(sc.features.target_nodes)
         self.observation_space = spaces.Dict(

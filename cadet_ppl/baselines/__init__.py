@@ -1,6 +1,6 @@
 """The paper's comparison controllers (§VII-G), behind one factory.
 
-``make_baseline(name, config, *, plant, n_g, n_p, m, p_desired, u_max_mm, seed)``
+``make_baseline(name, config, *, plant, n_g, n_p, m, p_desired, u_max_mm, workspace_mm, seed)``
 returns a controller with CADeT's interface (``step(obs) -> Command``,
 ``settled``, ``probes``). None uses mode inference. All start with the same
 N_0 exploratory moves as CADeT, settle by eq. settlement_condition and never
@@ -61,6 +61,7 @@ def make_baseline(
     m: int,
     p_desired: Any,
     u_max_mm: float | None = None,
+    workspace_mm: float | None = None,
     seed: int = 0,
     gain: float | None = None,
 ) -> BaselineController:
@@ -75,7 +76,14 @@ def make_baseline(
         raise ValueError(f"unknown baseline {name!r}; known: {', '.join(BASELINES)}")
     lam = gain if gain is not None else config.extra.get("baseline_gain", DEFAULT_GAINS[name])
     kw = dict(
-        n_g=n_g, n_p=n_p, m=m, p_desired=p_desired, u_max_mm=u_max_mm, seed=seed, gain=float(lam)
+        n_g=n_g,
+        n_p=n_p,
+        m=m,
+        p_desired=p_desired,
+        u_max_mm=u_max_mm,
+        workspace_mm=workspace_mm,
+        seed=seed,
+        gain=float(lam),
     )
     if name == "jacobian_based":
         return JacobianBasedController(config, **kw)

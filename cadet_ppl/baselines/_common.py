@@ -38,6 +38,7 @@ from cadet_ppl.controller import (
     KIND_TASK,
     Command,
     InitialProbes,
+    task_workspace,
     trial_rng,
     validate_task,
 )
@@ -85,6 +86,8 @@ class BaselineController:
         n_g, n_p, m: proxy-feature, target-feature and action dimensions.
         p_desired: (n_p,) desired target configuration p_d (mm).
         u_max_mm: the plant's command bound; min(config.u_max_mm, u_max_mm) is used.
+        workspace_mm: the plant's workspace half-width; min(config.workspace_mm,
+            workspace_mm) is used.
         seed: the trial seed (the exploratory moves are CADeT's for this seed).
     """
 
@@ -99,11 +102,13 @@ class BaselineController:
         m: int,
         p_desired: Array,
         u_max_mm: float | None = None,
+        workspace_mm: float | None = None,
         seed: int = 0,
     ) -> None:
         self.p_desired, self.u_max = validate_task(
             config, n_p=n_p, m=m, p_desired=p_desired, u_max_mm=u_max_mm, min_m=1
         )
+        self.workspace = task_workspace(config, workspace_mm)
         self.config = config
         self.n_g, self.n_p, self.m = int(n_g), int(n_p), int(m)
         # the same stream, so the same exploratory moves, as CadetController
@@ -184,7 +189,7 @@ class BaselineController:
         u = np.asarray(self.control(g, p, offset), dtype=float)
         if not np.all(np.isfinite(u)):
             return self._emit(np.zeros(self.m), KIND_HOLD, p, "nonfinite_command")
-        u = keep_in_workspace(saturate(u, self.u_max), offset, self.config.workspace_mm)
+        u = keep_in_workspace(saturate(u, self.u_max), offset, self.workspace)
         if self.settlement.update(float(shape_error(p, self.p_desired)), u):
             return self._emit(np.zeros(self.m), KIND_HOLD, p, "settled")
         return self._emit(u, KIND_TASK, p, self.name)

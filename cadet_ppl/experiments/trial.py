@@ -83,6 +83,7 @@ def make_controller(spec: TrialSpec, plant: Any, obs: Any) -> Any:
         m=int(plant.action_dim),
         p_desired=plant.desired_target,
         u_max_mm=float(plant.u_max_mm),
+        workspace_mm=getattr(plant, "workspace_mm", None),
         seed=spec.seed,
     )
     if spec.controller == "cadet":
