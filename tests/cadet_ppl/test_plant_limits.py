@@ -58,3 +58,20 @@ def test_gp_outputscale_reaches_the_gp_and_is_checked() -> None:
     for bad in (0.0, -0.1, float("nan")):
         with pytest.raises(ValueError, match="CadetConfig.gp_outputscale"):
             CadetConfig(gp_outputscale=bad)
+
+
+def test_the_weak_scene_needs_its_controller_file() -> None:
+    """pancreas_weak's tasks need ≈ 150 mm of travel: the default ±40 mm box stalls."""
+    from pathlib import Path
+
+    from cadet_ppl.config import load_config
+
+    path = Path(__file__).resolve().parents[2] / "examples" / "pancreas_weak.toml"
+    cfg = load_config(path)
+    assert cfg.workspace_mm == 200.0 and cfg.gp_outputscale == 0.01
+    done = {}
+    for name, c in (("example", cfg), ("default", CadetConfig())):
+        summary, _ = run_trial(TrialSpec(scenario="pancreas_weak", seed=11000, config=c))
+        done[name] = summary
+    assert done["example"]["success"] and done["example"]["final_error_mm"] < 5.0
+    assert not done["default"]["success"] and done["default"]["final_error_mm"] > 5.0
