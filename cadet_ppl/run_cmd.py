@@ -61,7 +61,11 @@ def make_config(args: argparse.Namespace) -> CadetConfig:
         changes["lambda_b"] = args.lambda_b
     if args.planner:
         changes["planner"] = args.planner
-    return cfg.replace(**changes) if changes else cfg
+    cfg = cfg.replace(**changes) if changes else cfg
+    from cadet_ppl.experiments.manipulation import warn_narrow_workspace
+
+    warn_narrow_workspace(cfg, getattr(args, "scenario", None))
+    return cfg
 
 
 def _line(row: dict[str, Any]) -> str:

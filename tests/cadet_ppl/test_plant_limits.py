@@ -75,3 +75,14 @@ def test_the_weak_scene_needs_its_controller_file() -> None:
         done[name] = summary
     assert done["example"]["success"] and done["example"]["final_error_mm"] < 5.0
     assert not done["default"]["success"] and done["default"]["final_error_mm"] > 5.0
+
+
+def test_a_narrow_controller_box_is_pointed_out(capsys: pytest.CaptureFixture[str]) -> None:
+    from cadet_ppl.experiments.manipulation import warn_narrow_workspace
+
+    note = warn_narrow_workspace(CadetConfig(), "pancreas_weak")
+    assert note is not None and "examples/pancreas_weak.toml" in note
+    assert "workspace_mm" in capsys.readouterr().err
+    assert warn_narrow_workspace(CadetConfig(workspace_mm=200.0), "pancreas_weak") is None
+    assert warn_narrow_workspace(CadetConfig(), "pancreas") is None
+    assert capsys.readouterr().err == ""
