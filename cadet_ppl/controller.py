@@ -86,7 +86,8 @@ def validate_task(
 ) -> tuple[Array, float]:
     """Check a task's p_d and command bound; returns (p_d, u_max = min(config, plant)).
 
-    The workspace half-width is :func:`task_workspace`."""
+    The workspace half-width is :func:`task_workspace`.
+    """
     p_desired = np.asarray(p_desired, dtype=float)
     if p_desired.shape != (n_p,) or not np.all(np.isfinite(p_desired)):
         raise ValueError(f"p_desired: expected a finite array of shape ({n_p},)")
