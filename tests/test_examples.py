@@ -26,8 +26,8 @@ def _load(path: Path):
     return mod
 
 
-def test_all_four_examples_exist():
-    assert [p.name[:2] for p in EXAMPLES] == ["01", "02", "03", "04"]
+def test_all_five_examples_exist():
+    assert [p.name[:2] for p in EXAMPLES] == ["01", "02", "03", "04", "05"]
 
 
 @pytest.mark.parametrize("path", EXAMPLES, ids=lambda p: p.stem)
