@@ -104,6 +104,16 @@ class CadetConfig:
     identification with σ_e = 0.3 mm: ``CadetConfig.paper()`` 73.3 → 85.0 %
     (Coupled 55 → 100 %, Decoupled 75 → 60 %); the defaults 95.0 → 96.7 %, with
     coupled manipulation and GP contamination unchanged; see the README."""
+    initial_evidence: str = "per_cycle"
+    """How the N_0 initial responses enter the mode belief. "per_cycle" (the
+    default, Algorithm 1): each response is a separate Bayes update. "pooled"
+    (a departure): one update whose Coupled factor is the marginal likelihood of
+    the whole window under one unknown linear response Δp = B u (elements
+    ~ N(0, ``gp_outputscale``); :func:`cadet_ppl.likelihood.pooled_window_log_likelihoods`),
+    so the evidence for a weak but consistent transmission adds up; the gate then
+    sees that one belief for every buffered pair. Use it with
+    ``target_noise_source = "initial_probes"``: with R below the true noise,
+    pooled noise reads as a response."""
     excite_coupling: bool = True
     """Probe an action direction the learnt coupling cannot move the target along
     (a rank-deficient μ_t Ĵ_g) while the belief is confidently Coupled and the
@@ -258,6 +268,8 @@ def _check_config(c: CadetConfig) -> None:
         raise bad("excite_coupling", "true or false")
     if c.control_weight_scale not in ("absolute", "jacobian"):
         raise bad("control_weight_scale", "'absolute' or 'jacobian'")
+    if c.initial_evidence not in ("per_cycle", "pooled"):
+        raise bad("initial_evidence", "'per_cycle' or 'pooled'")
     if c.target_noise_source not in ("config", "initial_probes"):
         raise bad("target_noise_source", "'config' or 'initial_probes'")
     for name in ("belief_min_action_mm", "eiv_noise_mm"):

@@ -38,7 +38,7 @@ from numpy.typing import NDArray
 from cadet_ppl.belief import ModeBelief
 from cadet_ppl.config import CadetConfig
 from cadet_ppl.jacobian_gp import AdhesionJacobianGP, CoupledGate
-from cadet_ppl.likelihood import CompiledLikelihood
+from cadet_ppl.likelihood import CompiledLikelihood, pooled_window_log_likelihoods
 from cadet_ppl.metrics import Settlement, shape_error
 from cadet_ppl.plant import Observation
 from cadet_ppl.probing import Prober
@@ -377,10 +377,20 @@ class CadetController:
                 alpha=self.config.broyden_alpha,
                 min_step=self.config.broyden_min_step_mm,
             )
-        for u, dg, dp, g_prev in self.buffer:
-            mu_J, var_J = self._coupling(g_prev)
-            self.belief.update(u, dg, dp, mu_J, var_J)
-            self._admit(self.belief.probs[1], g_prev, dg, dp)
+        if self.config.initial_evidence == "pooled":
+            dps = np.array([b[2] for b in self.buffer])
+            self.belief.update_log_likelihoods(
+                pooled_window_log_likelihoods(
+                    self.likelihood, us, dgs, dps, self.config.gp_outputscale
+                )
+            )
+            for _, dg, dp, g_prev in self.buffer:
+                self._admit(self.belief.probs[1], g_prev, dg, dp)
+        else:
+            for u, dg, dp, g_prev in self.buffer:
+                mu_J, var_J = self._coupling(g_prev)
+                self.belief.update(u, dg, dp, mu_J, var_J)
+                self._admit(self.belief.probs[1], g_prev, dg, dp)
         self.buffer.clear()
         self.q_n = 1
 

@@ -212,3 +212,46 @@ class CompiledLikelihood:
             mu_J @ S @ mu_J.T + np.diag(e_dg2 @ np.asarray(var_J).T) + self.coupled_noise(mu_J)
         )
         return means, covs
+
+
+def pooled_window_log_likelihoods(
+    likelihood: CompiledLikelihood, us: Array, dgs: Array, dps: Array, prior_var: float
+) -> Array:
+    """Per-mode log-likelihoods (3,) of a whole window of responses, the Coupled one pooled.
+
+    ``initial_evidence = "pooled"`` (a departure; Algorithm 1 scores each
+    response on its own): for the N_0 initial responses, Decoupled and Blocked
+    keep the product of their per-response likelihoods (eqs. L=0, L=2), but the
+    Coupled target factor is the marginal likelihood of the *whole* window under
+    one unknown linear response Δp_k = B u_k + ε_k, ε_k ~ N(0, R), with every
+    element of B ~ N(0, ``prior_var``) (B = J_adh A_n: the window sees the
+    adhesion Jacobian only through the m grasper axes). With y = vec(ΔP)
+    (probe-major), y ~ N(0, I_N ⊗ R + s² (U Uᵀ) ⊗ I_{n_p}). Per-response
+    scoring draws J from the prior afresh each time, so the evidence for one
+    consistent, small transmission never adds up; pooled, it does.
+
+    Args: ``us`` (N, m), ``dgs`` (N, n_g), ``dps`` (N, n_p); ``prior_var`` > 0.
+    """
+    U = np.atleast_2d(np.asarray(us, dtype=float))
+    DG = np.atleast_2d(np.asarray(dgs, dtype=float))
+    DP = np.atleast_2d(np.asarray(dps, dtype=float))
+    n, n_p = DP.shape
+    if U.shape[0] != n or DG.shape[0] != n or n_p != likelihood.n_p:
+        raise ValueError(
+            f"us, dgs, dps: expected (N, m), (N, n_g), (N, {likelihood.n_p}) with one N, "
+            f"got {U.shape}, {DG.shape}, {DP.shape}"
+        )
+    s2 = float(prior_var)
+    if not (math.isfinite(s2) and s2 > 0.0):
+        raise ValueError(f"prior_var={prior_var!r}: expected a finite number > 0")
+    zero = np.zeros((n_p, DG.shape[1]))
+    per = likelihood.log_likelihoods_batch(U, DG, DP, zero, zero)  # J = 0: [D, D, B]
+    zp = DP @ likelihood._W_R.T
+    lp_null = -0.5 * (np.sum(zp * zp, axis=1) + likelihood._const_R)
+    K = np.kron(np.eye(n), likelihood.R) + s2 * np.kron(U @ U.T, np.eye(n_p))
+    L = np.linalg.cholesky(K)
+    z = np.linalg.solve(L, DP.ravel())
+    pooled = -0.5 * (float(z @ z) + 2.0 * float(np.sum(np.log(np.diag(L)))) + n * n_p * LOG_2PI)
+    out = per.sum(axis=0)
+    out[1] = out[1] - float(lp_null.sum()) + pooled
+    return out

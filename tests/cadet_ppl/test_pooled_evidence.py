@@ -1,0 +1,103 @@
+"""The pooled initial-window evidence (``initial_evidence = "pooled"``)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.stats import multivariate_normal as mvn
+
+from cadet_ppl.config import CadetConfig
+from cadet_ppl.experiments.trial import TrialSpec, make_controller, make_plant
+from cadet_ppl.likelihood import CompiledLikelihood, pooled_window_log_likelihoods
+from cadet_ppl.proxy_response import ProxyResponse
+
+
+def _case(seed: int, diagonal_R: bool, n: int = 8, n_g: int = 6, n_p: int = 4, m: int = 2):
+    rng = np.random.default_rng(seed)
+    A = rng.normal(size=(n_g, m))
+    X = rng.normal(size=(n_g, n_g))
+    S = X @ X.T / n_g + 0.1 * np.eye(n_g)
+    if diagonal_R:
+        R = np.diag(rng.uniform(0.05, 0.2, size=n_p))
+    else:
+        Y = rng.normal(size=(n_p, n_p))
+        R = 0.1 * (Y @ Y.T / n_p + np.eye(n_p))
+    U = rng.normal(size=(n, m)) * 3.0
+    DG = U @ A.T + rng.normal(size=(n, n_g)) * 0.3
+    DP = rng.normal(size=(n, n_p)) * 0.4
+    return CompiledLikelihood(ProxyResponse(A, S, 0.4), R), A, S, R, U, DG, DP
+
+
+@pytest.mark.parametrize("diagonal_R", [True, False])
+def test_matches_the_closed_form(diagonal_R: bool) -> None:
+    lik, A, S, R, U, DG, DP = _case(3, diagonal_R)
+    s2 = 0.05
+    got = pooled_window_log_likelihoods(lik, U, DG, DP, s2)
+    lg0 = sum(mvn.logpdf(dg, A @ u, S) for u, dg in zip(U, DG))
+    lg2 = sum(mvn.logpdf(dg, 0.4 * A @ u, S) for u, dg in zip(U, DG))
+    null = sum(mvn.logpdf(dp, np.zeros(len(dp)), R) for dp in DP)
+    n, n_p = DP.shape
+    K = np.kron(np.eye(n), R) + s2 * np.kron(U @ U.T, np.eye(n_p))
+    pooled = mvn.logpdf(DP.ravel(), np.zeros(n * n_p), K)
+    assert np.allclose(got, [lg0 + null, lg0 + pooled, lg2 + null], rtol=1e-10, atol=1e-8)
+
+
+def test_chain_rule_of_the_sequential_predictives() -> None:
+    """The pooled Coupled factor = Π_k p(Δp_k | Δp_<k) of Bayesian linear regression on u."""
+    lik, _, _, R, U, DG, DP = _case(5, diagonal_R=True)
+    s2 = 0.05
+    got = pooled_window_log_likelihoods(lik, U, DG, DP, s2)
+    null = sum(mvn.logpdf(dp, np.zeros(len(dp)), R) for dp in DP)
+    seq = 0.0
+    for i in range(DP.shape[1]):  # outputs are independent regressions b_i · u
+        r = R[i, i]
+        P = np.eye(U.shape[1]) / s2  # posterior precision
+        h = np.zeros(U.shape[1])
+        for u, y in zip(U, DP[:, i]):
+            Sig = np.linalg.inv(P)
+            seq += mvn.logpdf(y, Sig @ h @ u, r + u @ Sig @ u)
+            P += np.outer(u, u) / r
+            h += u * y / r
+    assert got[1] - got[0] == pytest.approx(seq - null, rel=1e-9)
+
+
+def test_pooling_finds_a_weak_consistent_response_and_rejects_noise() -> None:
+    rng = np.random.default_rng(0)
+    lik, A, _, R, U, DG, _ = _case(7, diagonal_R=True, n=10)
+    B = 0.05 * rng.normal(size=(R.shape[0], U.shape[1])) + 0.06  # weak: ≈ 0.3 mm per probe
+    noise = rng.normal(size=(10, R.shape[0])) * np.sqrt(np.diag(R))
+    weak = pooled_window_log_likelihoods(lik, U, DG, U @ B.T + noise, 0.01)
+    pure = pooled_window_log_likelihoods(lik, U, DG, noise, 0.01)
+    assert weak[1] > weak[0] and pure[1] < pure[0]
+
+
+def test_bad_input() -> None:
+    lik, _, _, _, U, DG, DP = _case(1, diagonal_R=True)
+    with pytest.raises(ValueError, match="prior_var"):
+        pooled_window_log_likelihoods(lik, U, DG, DP, 0.0)
+    with pytest.raises(ValueError, match="us, dgs, dps"):
+        pooled_window_log_likelihoods(lik, U[:-1], DG, DP, 0.01)
+    with pytest.raises(ValueError, match="CadetConfig.initial_evidence"):
+        CadetConfig(initial_evidence="joint")
+    assert CadetConfig().initial_evidence == CadetConfig.paper().initial_evidence == "per_cycle"
+
+
+def test_the_controller_pools_the_initial_window() -> None:
+    """pancreas_weak at density 0.6: one pooled update makes the belief Coupled."""
+    kw = dict(workspace_mm=200.0, gp_outputscale=0.01, target_noise_source="initial_probes")
+    beliefs = {}
+    for how in ("per_cycle", "pooled"):
+        spec = TrialSpec(
+            scenario="pancreas_weak",
+            seed=11002,
+            config=CadetConfig(initial_evidence=how, **kw),
+            scenario_overrides={"adhesion_density": 0.6},
+        )
+        plant = make_plant(spec)
+        obs, _ = plant.reset_plant(spec.seed)
+        ctrl = make_controller(spec, plant, obs)
+        for _ in range(spec.config.n_initial_probes + 1):
+            obs, _ = plant.apply(ctrl.step(obs).u)
+        beliefs[how] = (ctrl.belief.probs.copy(), ctrl.belief.n_updates)
+    assert beliefs["pooled"][1] == 1 and beliefs["per_cycle"][1] == 10
+    assert beliefs["pooled"][0][1] > 0.99 > beliefs["per_cycle"][0][1]
