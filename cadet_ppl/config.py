@@ -114,6 +114,13 @@ class CadetConfig:
     sees that one belief for every buffered pair. Use it with
     ``target_noise_source = "initial_probes"``: with R below the true noise,
     pooled noise reads as a response."""
+    coupled_evidence: str = "gp"
+    """The Coupled target factor of the mode belief. "gp" (the default, eq. L=1):
+    N(Δp; μ_J Δg, Σ^GP + R) with the gated GP. "sequential" (a departure): the
+    sequential predictive of one unknown linear response Δp = B u given every
+    response so far (:class:`cadet_ppl.likelihood.CoupledResponseEvidence`,
+    elements ~ N(0, ``gp_outputscale``)), for the initial window and after it;
+    the GP still drives the MPC. Needs a diagonal R."""
     excite_coupling: bool = True
     """Probe an action direction the learnt coupling cannot move the target along
     (a rank-deficient μ_t Ĵ_g) while the belief is confidently Coupled and the
@@ -268,6 +275,8 @@ def _check_config(c: CadetConfig) -> None:
         raise bad("excite_coupling", "true or false")
     if c.control_weight_scale not in ("absolute", "jacobian"):
         raise bad("control_weight_scale", "'absolute' or 'jacobian'")
+    if c.coupled_evidence not in ("gp", "sequential"):
+        raise bad("coupled_evidence", "'gp' or 'sequential'")
     if c.initial_evidence not in ("per_cycle", "pooled"):
         raise bad("initial_evidence", "'per_cycle' or 'pooled'")
     if c.target_noise_source not in ("config", "initial_probes"):

@@ -38,7 +38,11 @@ from numpy.typing import NDArray
 from cadet_ppl.belief import ModeBelief
 from cadet_ppl.config import CadetConfig
 from cadet_ppl.jacobian_gp import AdhesionJacobianGP, CoupledGate
-from cadet_ppl.likelihood import CompiledLikelihood, pooled_window_log_likelihoods
+from cadet_ppl.likelihood import (
+    CompiledLikelihood,
+    CoupledResponseEvidence,
+    pooled_window_log_likelihoods,
+)
 from cadet_ppl.metrics import Settlement, shape_error
 from cadet_ppl.plant import Observation
 from cadet_ppl.probing import Prober
@@ -211,6 +215,7 @@ class CadetController:
         self._last_u = np.zeros(self.m)
         self._excite_pending: Array | None = None  # second half of an excitation pair
         self._e_t = math.nan  # shape error of this cycle's observation (set once in step)
+        self.coupled_evidence: CoupledResponseEvidence | None = None
 
     @property
     def settled(self) -> bool:
@@ -315,7 +320,7 @@ class CadetController:
             return
         mu_J, var_J = self._coupling(g_prev)
         if float(np.linalg.norm(u)) >= self.config.belief_min_action_mm:
-            self.belief.update(u, dg, dp, mu_J, var_J)
+            self._bayes(u, dg, dp, mu_J, var_J)
         elif self._e_t > self.config.settle_error_mm:
             # a near-passive response carries no evidence, but time passes: while
             # the robot is stalled away from p_d the sticky-HMM predict step still
@@ -325,6 +330,19 @@ class CadetController:
             # breaking the settlement window.
             self.belief.predict()
         self._admit(self.belief.probs[1], g_prev, dg, dp)
+
+    def _bayes(self, u: Array, dg: Array, dp: Array, mu_J: Array, var_J: Array) -> None:
+        """One belief update (eq. bayes); ``coupled_evidence`` picks the Coupled target factor."""
+        ev = self.coupled_evidence
+        if ev is None:
+            self.belief.update(u, dg, dp, mu_J, var_J)
+            return
+        assert self.likelihood is not None
+        zero = np.zeros((self.n_p, self.n_g))
+        ll = self.likelihood.log_likelihoods(u, dg, dp, zero, zero)  # [D, D, B]: J = 0
+        ll[1] += ev.log_predictive(u, dp) - self.likelihood.target_null(dp)
+        self.belief.update_log_likelihoods(ll)
+        ev.update(u, dp)
 
     def _admit(self, b1: float, g_prev: Array, dg: Array, dp: Array) -> None:
         """Confidence-gated coupling update (§IV-B); ablations bypass the gate."""
@@ -377,6 +395,11 @@ class CadetController:
                 alpha=self.config.broyden_alpha,
                 min_step=self.config.broyden_min_step_mm,
             )
+        self.coupled_evidence = (
+            CoupledResponseEvidence(self.m, self.R, self.config.gp_outputscale)
+            if self.config.coupled_evidence == "sequential"
+            else None
+        )
         if self.config.initial_evidence == "pooled":
             dps = np.array([b[2] for b in self.buffer])
             self.belief.update_log_likelihoods(
@@ -384,12 +407,14 @@ class CadetController:
                     self.likelihood, us, dgs, dps, self.config.gp_outputscale
                 )
             )
-            for _, dg, dp, g_prev in self.buffer:
+            for u, dg, dp, g_prev in self.buffer:
+                if self.coupled_evidence is not None:
+                    self.coupled_evidence.update(u, dp)
                 self._admit(self.belief.probs[1], g_prev, dg, dp)
         else:
             for u, dg, dp, g_prev in self.buffer:
                 mu_J, var_J = self._coupling(g_prev)
-                self.belief.update(u, dg, dp, mu_J, var_J)
+                self._bayes(u, dg, dp, mu_J, var_J)
                 self._admit(self.belief.probs[1], g_prev, dg, dp)
         self.buffer.clear()
         self.q_n = 1

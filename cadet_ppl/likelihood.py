@@ -105,6 +105,11 @@ class CompiledLikelihood:
         mu_J = np.asarray(mu_J, dtype=float)
         return self.R + self.eiv_var * (mu_J @ mu_J.T)
 
+    def target_null(self, dp: Array) -> float:
+        """log N(Δp; 0, R): the target factor of Decoupled and Blocked (eqs. L=0, L=2)."""
+        zp = self._W_R @ np.asarray(dp, dtype=float)
+        return float(-0.5 * (zp @ zp + self._const_R))
+
     def log_likelihoods(self, u: Array, dg: Array, dp: Array, mu_J: Array, var_J: Array) -> Array:
         """Per-mode log-likelihoods, shape (3,), for one observation (eq. bayes input).
 
@@ -246,8 +251,7 @@ def pooled_window_log_likelihoods(
         raise ValueError(f"prior_var={prior_var!r}: expected a finite number > 0")
     zero = np.zeros((n_p, DG.shape[1]))
     per = likelihood.log_likelihoods_batch(U, DG, DP, zero, zero)  # J = 0: [D, D, B]
-    zp = DP @ likelihood._W_R.T
-    lp_null = -0.5 * (np.sum(zp * zp, axis=1) + likelihood._const_R)
+    lp_null = np.array([likelihood.target_null(dp) for dp in DP])
     K = np.kron(np.eye(n), likelihood.R) + s2 * np.kron(U @ U.T, np.eye(n_p))
     L = np.linalg.cholesky(K)
     z = np.linalg.solve(L, DP.ravel())
@@ -255,3 +259,51 @@ def pooled_window_log_likelihoods(
     out = per.sum(axis=0)
     out[1] = out[1] - float(lp_null.sum()) + pooled
     return out
+
+
+class CoupledResponseEvidence:
+    """The sequential Coupled predictive of one unknown linear response Δp = B u + ε.
+
+    Bayesian linear regression of each target coordinate on the action, with
+    every element of B ~ N(0, ``prior_var``) and ε ~ N(0, R) for a *diagonal*
+    R; :meth:`log_predictive` is log p(Δp_t | u_t, all responses so far),
+    :meth:`update` adds a response. The product of the predictives over a window
+    is :func:`pooled_window_log_likelihoods`'s Coupled target factor (chain
+    rule; a test). ``coupled_evidence = "sequential"`` scores every response
+    with it in place of eq. L=1's GP term, so the evidence for one consistent
+    transmission keeps adding up after the initial window too.
+    """
+
+    def __init__(self, m: int, R: Array, prior_var: float) -> None:
+        R = np.asarray(R, dtype=float)
+        if R.ndim != 2 or np.count_nonzero(R - np.diag(np.diag(R))) or np.any(np.diag(R) <= 0):
+            raise ValueError("R: expected a diagonal positive-definite covariance")
+        s2 = float(prior_var)
+        if not (math.isfinite(s2) and s2 > 0.0):
+            raise ValueError(f"prior_var={prior_var!r}: expected a finite number > 0")
+        self.m, self.r, self.prior_var = int(m), np.diag(R).copy(), s2
+        self.G = np.zeros((self.m, self.m))  # Σ u uᵀ
+        self.H = np.zeros((self.m, len(self.r)))  # Σ u Δpᵀ
+        self.n = 0
+
+    def _posterior(self) -> tuple[Array, Array]:
+        """Posterior means (n_p, m) and covariances (n_p, m, m) of the rows b_i of B."""
+        eye = np.eye(self.m) / self.prior_var
+        P = eye[None] + self.G[None] / self.r[:, None, None]
+        S = np.asarray(np.linalg.inv(P), dtype=np.float64)
+        mean = np.asarray(np.einsum("iab,bi->ia", S, self.H / self.r[None, :]), dtype=np.float64)
+        return mean, S
+
+    def log_predictive(self, u: Array, dp: Array) -> float:
+        u = np.asarray(u, dtype=float)
+        dp = np.asarray(dp, dtype=float)
+        mean, S = self._posterior()
+        v = self.r + np.einsum("a,iab,b->i", u, S, u)
+        resid = dp - mean @ u
+        return float(-0.5 * (np.sum(resid * resid / v) + np.sum(np.log(v)) + len(v) * LOG_2PI))
+
+    def update(self, u: Array, dp: Array) -> None:
+        u = np.asarray(u, dtype=float)
+        self.G += np.outer(u, u)
+        self.H += np.outer(u, np.asarray(dp, dtype=float))
+        self.n += 1

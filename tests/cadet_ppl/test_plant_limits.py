@@ -69,6 +69,7 @@ def test_the_weak_scene_needs_its_controller_file() -> None:
     path = Path(__file__).resolve().parents[2] / "examples" / "pancreas_weak.toml"
     cfg = load_config(path)
     assert cfg.workspace_mm == 200.0 and cfg.gp_outputscale == 0.01
+    assert cfg.coupled_evidence == "sequential" and cfg.initial_evidence == "pooled"
     done = {}
     for name, c in (("example", cfg), ("default", CadetConfig())):
         summary, _ = run_trial(TrialSpec(scenario="pancreas_weak", seed=11000, config=c))

@@ -101,3 +101,49 @@ def test_the_controller_pools_the_initial_window() -> None:
         beliefs[how] = (ctrl.belief.probs.copy(), ctrl.belief.n_updates)
     assert beliefs["pooled"][1] == 1 and beliefs["per_cycle"][1] == 10
     assert beliefs["pooled"][0][1] > 0.99 > beliefs["per_cycle"][0][1]
+
+
+def test_sequential_predictives_multiply_to_the_pooled_evidence() -> None:
+    from cadet_ppl.likelihood import CoupledResponseEvidence
+
+    lik, _, _, R, U, DG, DP = _case(11, diagonal_R=True)
+    pooled = pooled_window_log_likelihoods(lik, U, DG, DP, 0.03)
+    ev = CoupledResponseEvidence(U.shape[1], R, 0.03)
+    total = 0.0
+    for u, dp in zip(U, DP):
+        total += ev.log_predictive(u, dp) - lik.target_null(dp)
+        ev.update(u, dp)
+    assert total == pytest.approx(pooled[1] - pooled[0], rel=1e-9)
+    assert ev.n == len(U)
+    with pytest.raises(ValueError, match="diagonal"):
+        CoupledResponseEvidence(2, np.ones((4, 4)) + np.eye(4), 0.03)
+    with pytest.raises(ValueError, match="prior_var"):
+        CoupledResponseEvidence(2, R, -1.0)
+    with pytest.raises(ValueError, match="CadetConfig.coupled_evidence"):
+        CadetConfig(coupled_evidence="pooled")
+
+
+def test_sequential_evidence_follows_an_adhesion_failure() -> None:
+    """After the strands break the one-B predictive fails and the belief leaves Coupled."""
+    from cadet_ppl.experiments.trial import run_trial
+
+    cfg = CadetConfig(
+        workspace_mm=200.0,
+        gp_outputscale=0.01,
+        target_noise_source="initial_probes",
+        initial_evidence="pooled",
+        coupled_evidence="sequential",
+    )
+    spec = TrialSpec(
+        scenario="pancreas_weak",
+        seed=11004,
+        config=cfg,
+        max_cycles=80,
+        early_stop=False,
+        scenario_overrides={"adhesion_failure_time_s": 2.0},
+    )
+    _, rec = run_trial(spec)
+    b = np.asarray(rec.columns()["belief"])
+    t = np.asarray(rec.columns()["t"])
+    assert b[(t > 1.2) & (t < 2.0), 1].min() > 0.9  # Coupled before the failure
+    assert b[-1, 1] < 0.1  # not Coupled at the end
