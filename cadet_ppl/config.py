@@ -113,14 +113,16 @@ class CadetConfig:
     so the evidence for a weak but consistent transmission adds up; the gate then
     sees that one belief for every buffered pair. Use it with
     ``target_noise_source = "initial_probes"``: with R below the true noise,
-    pooled noise reads as a response."""
+    pooled noise reads as a response. Needs the compiled belief backend."""
     coupled_evidence: str = "gp"
     """The Coupled target factor of the mode belief. "gp" (the default, eq. L=1):
     N(Δp; μ_J Δg, Σ^GP + R) with the gated GP. "sequential" (a departure): the
     sequential predictive of one unknown linear response Δp = B u given every
     response so far (:class:`cadet_ppl.likelihood.CoupledResponseEvidence`,
     elements ~ N(0, ``gp_outputscale``)), for the initial window and after it;
-    the GP still drives the MPC. Needs a diagonal R."""
+    the GP still drives the MPC, and the probe scores keep eq. L=1's form. Needs
+    a diagonal R and the compiled belief backend; ``eiv_noise_mm`` does not
+    apply to it."""
     excite_coupling: bool = True
     """Probe an action direction the learnt coupling cannot move the target along
     (a rank-deficient μ_t Ĵ_g) while the belief is confidently Coupled and the
@@ -279,6 +281,11 @@ def _check_config(c: CadetConfig) -> None:
         raise bad("coupled_evidence", "'gp' or 'sequential'")
     if c.initial_evidence not in ("per_cycle", "pooled"):
         raise bad("initial_evidence", "'per_cycle' or 'pooled'")
+    for name, plain in (("coupled_evidence", "gp"), ("initial_evidence", "per_cycle")):
+        if getattr(c, name) != plain and c.belief_backend != "compiled":
+            raise bad(
+                name, f"'{plain}' with belief_backend={c.belief_backend!r} (needs 'compiled')"
+            )
     if c.target_noise_source not in ("config", "initial_probes"):
         raise bad("target_noise_source", "'config' or 'initial_probes'")
     for name in ("belief_min_action_mm", "eiv_noise_mm"):

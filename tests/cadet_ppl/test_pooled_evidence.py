@@ -147,3 +147,10 @@ def test_sequential_evidence_follows_an_adhesion_failure() -> None:
     t = np.asarray(rec.columns()["t"])
     assert b[(t > 1.2) & (t < 2.0), 1].min() > 0.9  # Coupled before the failure
     assert b[-1, 1] < 0.1  # not Coupled at the end
+
+
+def test_the_options_need_the_compiled_backend() -> None:
+    for kw in ({"coupled_evidence": "sequential"}, {"initial_evidence": "pooled"}):
+        with pytest.raises(ValueError, match="needs 'compiled'"):
+            CadetConfig(belief_backend="pyro", **kw)
+        CadetConfig(belief_backend="compiled", **kw)
