@@ -2,7 +2,9 @@
 
 Every suite is a list of :class:`~cadet_ppl.experiments.trial.TrialSpec`. Each
 finished trial is written to ``DIR/trials/<key>.json`` (summary + curves); a
-rerun skips trials whose file exists, so an interrupted suite resumes. Results
+rerun skips trials whose file exists and records the same controller
+configuration, so an interrupted suite resumes (a file written under another
+configuration is rerun and overwritten). Results
 come back in spec order, so they are identical whatever the executor
 (``local`` process pool or ``ray``) and the worker count: each trial depends on
 its spec (and so its seed) alone.
@@ -18,7 +20,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from cadet_ppl.experiments.trial import TrialSpec
+from cadet_ppl.experiments.trial import TrialSpec, config_record
 
 CURVE_COLUMNS = ("t", "entropy", "error", "dtr", "kind", "engaged")
 
@@ -43,6 +45,11 @@ def _trial_path(out: Path | None, spec: TrialSpec, tag: str) -> Path | None:
     if out is None:
         return None
     return out / "trials" / tag / f"{spec.key()}.json"
+
+
+def _recorded(spec: TrialSpec) -> Any:
+    """``spec``'s configuration as it reads back from a trial file (JSON round trip)."""
+    return json.loads(json.dumps(config_record(spec.config)))
 
 
 def _save(path: Path | None, result: dict[str, Any]) -> None:
@@ -96,10 +103,15 @@ def run_suite(
         path = _trial_path(out, spec, tag)
         if path is not None and path.is_file():
             try:
-                results[i] = json.loads(path.read_text())
-                continue
+                stored = json.loads(path.read_text())
             except json.JSONDecodeError:
-                pass  # a damaged file is rerun
+                stored = None  # a damaged file is rerun
+            # a file from another controller configuration (the same trial key:
+            # the key names scenario, mode, seed and overrides, not the config)
+            # is rerun and overwritten, never silently reused
+            if isinstance(stored, dict) and stored.get("config") == _recorded(spec):
+                results[i] = stored
+                continue
         todo.append(i)
     bar = Progress(len(specs), tag, progress)
     bar.step(len(specs) - len(todo)) if len(todo) < len(specs) else None

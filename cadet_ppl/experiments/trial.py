@@ -58,6 +58,11 @@ class TrialSpec:
         return base
 
 
+def config_record(config: CadetConfig) -> dict[str, Any]:
+    """The controller configuration as a trial file records it (``extra`` left out)."""
+    return {k: v for k, v in asdict(config).items() if k != "extra"}
+
+
 def make_plant(spec: TrialSpec) -> Any:
     """The sim2d env for a spec (import deferred: sim2d is only needed here)."""
     import importlib
@@ -277,5 +282,5 @@ def summarise(
             np.sum(np.linalg.norm(cols["u"], axis=1)[cols["engaged"].astype(bool)])
         ),
         "wall_time_s": float(wall_s),
-        "config": {k: v for k, v in asdict(spec.config).items() if k != "extra"},
+        "config": config_record(spec.config),
     }

@@ -122,3 +122,21 @@ def test_config_lambda_b_is_used_when_no_sweep_is_given(tmp_path):
     assert main(argv) == 0
     s = json.loads((out / "eig_lb0.6" / "summary.json").read_text())
     assert s["lambda_b"] == 0.6
+
+
+def test_resume_never_reuses_a_trial_of_another_config(tmp_path):
+    """Same trial key, another controller config: the file is rerun, not reused."""
+    from cadet_ppl.config import CadetConfig
+    from cadet_ppl.experiments.trial import TrialSpec
+
+    def spec(cfg):
+        return TrialSpec(scenario="pancreas", seed=10001, config=cfg, max_cycles=30)
+
+    a = run_suite([spec(CadetConfig())], out=tmp_path, progress=False)[0]
+    (path,) = (tmp_path / "trials" / "trials").glob("*.json")
+    stamp = path.stat().st_mtime_ns
+    again = run_suite([spec(CadetConfig())], out=tmp_path, progress=False)[0]
+    assert path.stat().st_mtime_ns == stamp and again == a  # resumed
+    b = run_suite([spec(CadetConfig(lambda_b=0.6))], out=tmp_path, progress=False)[0]
+    assert b["config"]["lambda_b"] == 0.6 and b["lambda_b"] == 0.6
+    assert json.loads(path.read_text())["config"]["lambda_b"] == 0.6  # overwritten
