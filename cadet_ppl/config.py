@@ -55,7 +55,11 @@ class CadetConfig:
     small a transmission can still be told from Decoupled: an Occam trade-off. The
     default (prior std 0.5: transmission ratios up to about one) suits the shipped
     pancreas scenes; a weakly adhered tissue (``pancreas_weak``, DTR 0.05–0.16)
-    needs a prior matched to it (see ``examples/pancreas_weak.toml``)."""
+    needs a prior matched to it (see ``examples/pancreas_weak.toml``). The pooled
+    and sequential evidence options (``initial_evidence``, ``coupled_evidence``)
+    use the same number as the prior variance of an element of B = J_adh A_n
+    (target motion per mm of grasper motion), for which that rule is meant; for
+    J itself it is looser, B's elements summing J over the proxy features."""
     gp_gate_belief: float = 0.85
     """β_GP: Coupled belief required to admit an observation into the GP (§IV-B)."""
     gp_gate_count: int = 5

@@ -61,7 +61,12 @@ def test_gp_outputscale_reaches_the_gp_and_is_checked() -> None:
 
 
 def test_the_weak_scene_needs_its_controller_file() -> None:
-    """pancreas_weak's tasks need ≈ 150 mm of travel: the default ±40 mm box stalls."""
+    """pancreas_weak: the default ±40 mm box stalls; a wide box alone misses a weak coupling.
+
+    Density 0.2 (DTR ≈ 0.06), tuning seed 11000: with only the workspace widened
+    the per-cycle evidence calls the trial Decoupled and stops; the example file's
+    pooled, sequential evidence (R from the probes, s² = 0.01) finds the coupling.
+    """
     from pathlib import Path
 
     from cadet_ppl.config import load_config
@@ -71,11 +76,22 @@ def test_the_weak_scene_needs_its_controller_file() -> None:
     assert cfg.workspace_mm == 200.0 and cfg.gp_outputscale == 0.01
     assert cfg.coupled_evidence == "sequential" and cfg.initial_evidence == "pooled"
     done = {}
-    for name, c in (("example", cfg), ("default", CadetConfig())):
-        summary, _ = run_trial(TrialSpec(scenario="pancreas_weak", seed=11000, config=c))
-        done[name] = summary
-    assert done["example"]["success"] and done["example"]["final_error_mm"] < 5.0
-    assert not done["default"]["success"] and done["default"]["final_error_mm"] > 5.0
+    for name, c in (
+        ("example", cfg),
+        ("wide box only", CadetConfig(workspace_mm=200.0)),
+        ("default", CadetConfig()),
+    ):
+        spec = TrialSpec(
+            scenario="pancreas_weak",
+            seed=11000,
+            config=c,
+            scenario_overrides={"adhesion_density": 0.2},
+        )
+        done[name], _ = run_trial(spec)
+    assert done["example"]["success"] and done["example"]["identified_mode"] == "coupled"
+    for name in ("wide box only", "default"):
+        assert not done[name]["success"] and done[name]["final_error_mm"] > 5.0, name
+    assert done["wide box only"]["identified_mode"] == "decoupled"
 
 
 def test_a_narrow_controller_box_is_pointed_out(capsys: pytest.CaptureFixture[str]) -> None:

@@ -154,3 +154,33 @@ def test_the_options_need_the_compiled_backend() -> None:
         with pytest.raises(ValueError, match="needs 'compiled'"):
             CadetConfig(belief_backend="pyro", **kw)
         CadetConfig(belief_backend="compiled", **kw)
+
+
+def _belief_after_window(**kw):
+    spec = TrialSpec(
+        scenario="pancreas_weak",
+        seed=11001,
+        config=CadetConfig(
+            workspace_mm=200.0, gp_outputscale=0.01, target_noise_source="initial_probes", **kw
+        ),
+        scenario_overrides={"adhesion_density": 0.2},
+    )
+    plant = make_plant(spec)
+    obs, _ = plant.reset_plant(spec.seed)
+    ctrl = make_controller(spec, plant, obs)
+    for _ in range(spec.config.n_initial_probes + 1):
+        obs, _ = plant.apply(ctrl.step(obs).u)
+    return ctrl
+
+
+def test_sequential_replay_of_the_window_equals_the_pooled_update() -> None:
+    """Chain rule inside the controller: ten sequential updates = one pooled update."""
+    seq = _belief_after_window(coupled_evidence="sequential")
+    pooled = _belief_after_window(initial_evidence="pooled", coupled_evidence="sequential")
+    gp = _belief_after_window()
+    assert seq.belief.n_updates == 10 and pooled.belief.n_updates == 1
+    assert np.allclose(seq.belief.log_probs, pooled.belief.log_probs, atol=1e-8)
+    assert not np.allclose(gp.belief.log_probs, seq.belief.log_probs, atol=1e-3)
+    # both carry the window's statistics into the later updates
+    assert seq.coupled_evidence.n == pooled.coupled_evidence.n == 10
+    assert np.allclose(seq.coupled_evidence.H, pooled.coupled_evidence.H)

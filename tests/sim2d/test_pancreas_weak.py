@@ -89,7 +89,9 @@ def test_coupled_premise(seed: int) -> None:
     for _ in range(60):  # drive the grasper to the offset that produces p_d
         u = np.clip(goal - info["grasp_offset_mm"], -5.0, 5.0)
         _, _, _, _, info = env.step(u)
-    assert info["mode"] == "coupled", "an adhesion strand broke on the way to p_d"
+    assert info["mode"] == "coupled"
+    n_strands = len(env.setup.adhesion)
+    assert info["adhesion_intact"] == n_strands == 10, "a strand broke on the way to p_d"
     assert info["shape_error_mm"] < 1.5
 
 
