@@ -16,7 +16,9 @@ one J, against Decoupled (Δp = noise):
 R_noise is estimated per trial from the opposite-pair sums, as
 ``target_noise_source = "initial_probes"`` does
 (:func:`cadet_ppl.proxy_response.estimate_target_noise`), or fixed with
-``--noise-mm``. The probes are the controller's own (``InitialProbes`` on the
+``--noise-mm``. ``--frame-correlation`` models the −½ correlation between
+consecutive responses, which share a tracked frame (the controller's models,
+eq. L=0 included, take responses as independent). The probes are the controller's own (``InitialProbes`` on the
 trial seed), the observations sim2d's noisy tracked features. Printed per
 condition: the share of trials whose log Bayes factor favours Coupled, and
 its median. Default seeds are tuning seeds (≥ 10000): 11000 + i coupled,
@@ -71,9 +73,24 @@ def log_evidence(DP: np.ndarray, K: np.ndarray) -> float:
     )
 
 
-def log_bayes_factors(U, DG, DP, noise_var: float, prior_var: float) -> list[float]:
+def noise_covariance(n: int, noise_var: float, frame_correlation: bool) -> np.ndarray:
+    """Covariance over the N responses of one coordinate's noise (N, N).
+
+    Independent (every model in the controller, eq. L=0 included), or with the
+    −½ correlation of consecutive responses Δp_k = p_{k+1} − p_k that share a
+    tracked frame (``--frame-correlation``: tridiagonal, −R/2 off the diagonal).
+    """
+    K = noise_var * np.eye(n)
+    if frame_correlation:
+        K -= 0.5 * noise_var * (np.eye(n, k=1) + np.eye(n, k=-1))
+    return K
+
+
+def log_bayes_factors(
+    U, DG, DP, noise_var: float, prior_var: float, frame_correlation: bool = False
+) -> list[float]:
     """log p(ΔP | Coupled) − log p(ΔP | Decoupled) for each model in ``MODELS``."""
-    eye = noise_var * np.eye(len(U))
+    eye = noise_covariance(len(U), noise_var, frame_correlation)
     d0 = log_evidence(DP, eye)
     return [
         log_evidence(DP, eye + prior_var * DG @ DG.T) - d0,
@@ -94,6 +111,11 @@ def main(argv: list[str] | None = None) -> int:
         "--noise-mm", type=float, default=None, help="fixed R_noise std (default: estimated)"
     )
     ap.add_argument("--n0", type=int, default=10, help="N_0 initial probes")
+    ap.add_argument(
+        "--frame-correlation",
+        action="store_true",
+        help="model the -1/2 correlation of consecutive responses (shared frames)",
+    )
     ap.add_argument("--out", default=None, help="write the log Bayes factors to this .npz")
     ap.add_argument("--tiny", action="store_true", help="tiny budgets (tests)")
     args = ap.parse_args(argv)
@@ -114,7 +136,7 @@ def main(argv: list[str] | None = None) -> int:
                 var = float(estimate_target_noise(U, DP, 0.05)[0, 0])
             else:
                 var = args.noise_mm**2
-            rows.append(log_bayes_factors(U, DG, DP, var, args.prior_var))
+            rows.append(log_bayes_factors(U, DG, DP, var, args.prior_var, args.frame_correlation))
         r = np.array(rows)
         name = mode if density is None else f"{mode} d={density:g}"
         out[name] = r
