@@ -18,10 +18,10 @@ R_noise is estimated per trial from the opposite-pair sums, as
 (:func:`cadet_ppl.proxy_response.estimate_target_noise`), or fixed with
 ``--noise-mm``. ``--frame-correlation`` models the −½ correlation between
 consecutive responses, which share a tracked frame (the controller's models,
-eq. L=0 included, take responses as independent). The probes are the controller's own (``InitialProbes`` on the
-trial seed), the observations sim2d's noisy tracked features. Printed per
-condition: the share of trials whose log Bayes factor favours Coupled, and
-its median. Default seeds are tuning seeds (≥ 10000): 11000 + i coupled,
+eq. L=0 included, take responses as independent). The probes are the
+controller's own (``InitialProbes`` on the trial seed), the observations
+sim2d's noisy tracked features. Printed per condition: the share of trials
+whose log Bayes factor favours Coupled, and its median. Default seeds are tuning seeds (≥ 10000): 11000 + i coupled,
 12000 + i decoupled. ``--out FILE.npz`` keeps every log Bayes factor.
 
 Run::
