@@ -21,8 +21,9 @@ consecutive responses, which share a tracked frame (the controller's models,
 eq. L=0 included, take responses as independent). The probes are the
 controller's own (``InitialProbes`` on the trial seed), the observations
 sim2d's noisy tracked features. Printed per condition: the share of trials
-whose log Bayes factor favours Coupled, and its median. Default seeds are tuning seeds (≥ 10000): 11000 + i coupled,
-12000 + i decoupled. ``--out FILE.npz`` keeps every log Bayes factor.
+whose log Bayes factor favours Coupled, and its median. Default seeds are
+tuning seeds (≥ 10000): 11000 + i coupled, 12000 + i decoupled.
+``--out FILE.npz`` keeps every log Bayes factor.
 
 Run::
 
