@@ -216,6 +216,7 @@ class CadetController:
         self._excite_pending: Array | None = None  # second half of an excitation pair
         self._e_t = math.nan  # shape error of this cycle's observation (set once in step)
         self.coupled_evidence: CoupledResponseEvidence | None = None
+        self._no_coupling = np.zeros((self.n_p, self.n_g))  # J = 0 for the sequential factor
 
     @property
     def settled(self) -> bool:
@@ -338,7 +339,7 @@ class CadetController:
             self.belief.update(u, dg, dp, mu_J, var_J)
             return
         assert self.likelihood is not None
-        zero = np.zeros((self.n_p, self.n_g))
+        zero = self._no_coupling
         ll = self.likelihood.log_likelihoods(u, dg, dp, zero, zero)  # [D, D, B]: J = 0
         ll[1] += ev.log_predictive(u, dp) - self.likelihood.target_null(dp)
         self.belief.update_log_likelihoods(ll)

@@ -252,13 +252,31 @@ def pooled_window_log_likelihoods(
     zero = np.zeros((n_p, DG.shape[1]))
     per = likelihood.log_likelihoods_batch(U, DG, DP, zero, zero)  # J = 0: [D, D, B]
     lp_null = np.array([likelihood.target_null(dp) for dp in DP])
-    K = np.kron(np.eye(n), likelihood.R) + s2 * np.kron(U @ U.T, np.eye(n_p))
-    L = np.linalg.cholesky(K)
-    z = np.linalg.solve(L, DP.ravel())
-    pooled = -0.5 * (float(z @ z) + 2.0 * float(np.sum(np.log(np.diag(L)))) + n * n_p * LOG_2PI)
+    pooled = linear_response_log_evidence(U, DP, likelihood.R, s2)
     out = per.sum(axis=0)
     out[1] = out[1] - float(lp_null.sum()) + pooled
     return out
+
+
+def linear_response_log_evidence(
+    X: Array, DP: Array, R: Array, prior_var: float, noise_rows: Array | None = None
+) -> float:
+    """log N(vec ΔP; 0, T ⊗ R + s² (X Xᵀ) ⊗ I_{n_p}): the evidence for one linear response.
+
+    ΔP (N, n_p) = X Bᵀ + E with every element of B ~ N(0, ``prior_var`` = s²)
+    and noise rows E_k ~ N(0, R) whose correlation across the N responses is
+    ``noise_rows`` = T (N, N; None: independent, T = I). vec is probe-major
+    (``DP.ravel()``). X = U gives the pooled Coupled factor of
+    :func:`pooled_window_log_likelihoods`; s² = 0 the null (noise-only) evidence.
+    """
+    X = np.atleast_2d(np.asarray(X, dtype=float))
+    DP = np.atleast_2d(np.asarray(DP, dtype=float))
+    n, n_p = DP.shape
+    T = np.eye(n) if noise_rows is None else np.asarray(noise_rows, dtype=float)
+    K = np.kron(T, np.asarray(R, dtype=float)) + float(prior_var) * np.kron(X @ X.T, np.eye(n_p))
+    L = np.linalg.cholesky(K)
+    z = np.linalg.solve(L, DP.ravel())
+    return -0.5 * (float(z @ z) + 2.0 * float(np.sum(np.log(np.diag(L)))) + n * n_p * LOG_2PI)
 
 
 class CoupledResponseEvidence:

@@ -62,7 +62,7 @@ def make_config(args: argparse.Namespace) -> CadetConfig:
     if args.planner:
         changes["planner"] = args.planner
     cfg = cfg.replace(**changes) if changes else cfg
-    from cadet_ppl.experiments.manipulation import warn_narrow_workspace
+    from cadet_ppl.experiments.trial import warn_narrow_workspace
 
     warn_narrow_workspace(cfg, getattr(args, "scenario", None))
     return cfg

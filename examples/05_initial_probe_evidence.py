@@ -64,38 +64,26 @@ def window(scenario: str, mode: str, seed: int, density: float | None, n0: int):
     return np.array(U), np.array(DG), np.array(DP)
 
 
-def log_evidence(DP: np.ndarray, K: np.ndarray) -> float:
-    """Σ over output coordinates c of log N(ΔP[:, c]; 0, K) (independent rows of J or B)."""
-    L = np.linalg.cholesky(K)
-    z = np.linalg.solve(L, DP)
-    n = K.shape[0]
-    return float(
-        -0.5 * (z**2).sum() - DP.shape[1] * (np.log(np.diag(L)).sum() + 0.5 * n * np.log(2 * np.pi))
-    )
-
-
-def noise_covariance(n: int, noise_var: float, frame_correlation: bool) -> np.ndarray:
-    """Covariance over the N responses of one coordinate's noise (N, N).
-
-    Independent (every model in the controller, eq. L=0 included), or with the
-    −½ correlation of consecutive responses Δp_k = p_{k+1} − p_k that share a
-    tracked frame (``--frame-correlation``: tridiagonal, −R/2 off the diagonal).
-    """
-    K = noise_var * np.eye(n)
-    if frame_correlation:
-        K -= 0.5 * noise_var * (np.eye(n, k=1) + np.eye(n, k=-1))
-    return K
-
-
 def log_bayes_factors(
     U, DG, DP, noise_var: float, prior_var: float, frame_correlation: bool = False
 ) -> list[float]:
-    """log p(ΔP | Coupled) − log p(ΔP | Decoupled) for each model in ``MODELS``."""
-    eye = noise_covariance(len(U), noise_var, frame_correlation)
-    d0 = log_evidence(DP, eye)
+    """log p(ΔP | Coupled) − log p(ΔP | Decoupled) for each model in ``MODELS``.
+
+    ``frame_correlation``: noise rows correlated −½ between consecutive responses
+    Δp_k = p_{k+1} − p_k, which share a tracked frame (tridiagonal T); otherwise
+    independent, as every model in the controller (eq. L=0 included) takes them.
+    """
+    from cadet_ppl.likelihood import linear_response_log_evidence
+
+    n = len(U)
+    T = np.eye(n)
+    if frame_correlation:
+        T -= 0.5 * (np.eye(n, k=1) + np.eye(n, k=-1))
+    R = noise_var * np.eye(DP.shape[1])
+    d0 = linear_response_log_evidence(U, DP, R, 0.0, T)
     return [
-        log_evidence(DP, eye + prior_var * DG @ DG.T) - d0,
-        log_evidence(DP, eye + prior_var * U @ U.T) - d0,
+        linear_response_log_evidence(DG, DP, R, prior_var, T) - d0,
+        linear_response_log_evidence(U, DP, R, prior_var, T) - d0,
     ]
 
 

@@ -48,7 +48,7 @@ from cadet_ppl.experiments.report import (
     write_text_atomic,
 )
 from cadet_ppl.experiments.suite import run_suite
-from cadet_ppl.experiments.trial import TrialSpec
+from cadet_ppl.experiments.trial import TrialSpec, warn_narrow_workspace
 
 VARIANTS = ("full", "no_mode_conditioning", "hard_mode_mpc", "jacobian_coupling")
 COUPLED_SEED_BASE = 1000
@@ -102,32 +102,6 @@ def base_config(args: argparse.Namespace) -> CadetConfig:
     return cfg
 
 
-def warn_narrow_workspace(cfg: CadetConfig, scenario: Any) -> str | None:
-    """Print (stderr) and return a note when the controller's box is narrower than the scene's.
-
-    The controller plans inside min(``workspace_mm``, the scene's
-    ``grasper.workspace_mm``), so a scene built for long travel (pancreas_weak,
-    ±200 mm) stalls at the default ±40 mm unless its controller file widens it.
-    """
-    if scenario is None:
-        return None
-    import sys
-
-    import sim2d
-
-    sc = sim2d.load_scenario(scenario)
-    if sc.grasper.workspace_mm <= cfg.workspace_mm:
-        return None
-    note = (
-        f"note: the controller's workspace (workspace_mm = {cfg.workspace_mm:g} mm) is "
-        f"narrower than the grasper box of scenario {sc.name!r} (±{sc.grasper.workspace_mm:g} mm); "
-        "the controller plans inside the narrower one. Pass --config with a wider "
-        "workspace_mm (for pancreas_weak: examples/pancreas_weak.toml)."
-    )
-    print(note, file=sys.stderr)
-    return note
-
-
 def check_suite_args(args: argparse.Namespace) -> None:
     """ValueError for impossible values, before any file is written."""
     if args.trials < 1:
@@ -172,7 +146,7 @@ def task_metrics(results: list[dict[str, Any]], eps_p: float) -> dict[str, Any]:
         "conv_time_s": mean_sd([conv_time(r, eps_p) for r in results]),
         "final_error_mm": mean_sd([r["final_error_mm"] for r in results]),
         "probes": mean_sd([float(r["probes"]) for r in results]),
-        "saturated_fraction": _mean_or_none([r.get("saturated_fraction") for r in results]),
+        "saturated_fraction": mean_sd([r.get("saturated_fraction") for r in results])["mean"],
     }
 
 
@@ -256,11 +230,6 @@ def paired_table(
             f"{cell(d['average_dtr'], 100, 'pp', 2)} | {cell(d['conv_time_s'], 1, 's', 2)} |"
         )
     return lines
-
-
-def _mean_or_none(values: list[float | None]) -> float | None:
-    vals = [v for v in values if v is not None]
-    return float(np.mean(vals)) if vals else None
 
 
 def mean_curve(

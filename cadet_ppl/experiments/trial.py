@@ -63,6 +63,32 @@ def config_record(config: CadetConfig) -> dict[str, Any]:
     return {k: v for k, v in asdict(config).items() if k != "extra"}
 
 
+def warn_narrow_workspace(cfg: CadetConfig, scenario: Any) -> str | None:
+    """Print (stderr) and return a note when the controller's box is narrower than the scene's.
+
+    The controller plans inside min(``workspace_mm``, the scene's
+    ``grasper.workspace_mm``), so a scene built for long travel (pancreas_weak,
+    ±200 mm) stalls at the default ±40 mm unless its controller file widens it.
+    """
+    if scenario is None:
+        return None
+    import sys
+
+    import sim2d
+
+    sc = sim2d.load_scenario(scenario)
+    if sc.grasper.workspace_mm <= cfg.workspace_mm:
+        return None
+    note = (
+        f"note: the controller's workspace (workspace_mm = {cfg.workspace_mm:g} mm) is "
+        f"narrower than the grasper box of scenario {sc.name!r} (±{sc.grasper.workspace_mm:g} mm); "
+        "the controller plans inside the narrower one. Pass --config with a wider "
+        "workspace_mm (for pancreas_weak: examples/pancreas_weak.toml)."
+    )
+    print(note, file=sys.stderr)
+    return note
+
+
 def make_plant(spec: TrialSpec) -> Any:
     """The sim2d env for a spec (import deferred: sim2d is only needed here)."""
     import importlib

@@ -7,7 +7,13 @@ import pytest
 
 from cadet_ppl.config import CadetConfig
 from cadet_ppl.controller import task_workspace
-from cadet_ppl.experiments.trial import TrialSpec, make_controller, run_trial
+from cadet_ppl.experiments.trial import (
+    TrialSpec,
+    make_controller,
+    make_plant,
+    run_trial,
+    warn_narrow_workspace,
+)
 from cadet_ppl.jacobian_gp import DEFAULT_OUTPUTSCALE
 
 
@@ -33,8 +39,6 @@ def test_a_narrow_scene_box_bounds_every_command(controller: str) -> None:
         scenario_overrides={"grasper__workspace_mm": 12.0},
     )
     _, rec = run_trial(spec)
-    from cadet_ppl.experiments.trial import make_plant
-
     plant = make_plant(spec)
     obs, _ = plant.reset_plant(spec.seed)
     assert make_controller(spec, plant, obs).workspace == 12.0
@@ -47,8 +51,6 @@ def test_gp_outputscale_reaches_the_gp_and_is_checked() -> None:
     assert CadetConfig().gp_outputscale == DEFAULT_OUTPUTSCALE
     assert CadetConfig.paper().gp_outputscale == DEFAULT_OUTPUTSCALE
     spec = TrialSpec(config=CadetConfig(gp_outputscale=0.01), seed=10000)
-    from cadet_ppl.experiments.trial import make_plant
-
     plant = make_plant(spec)
     obs, _ = plant.reset_plant(spec.seed)
     ctrl = make_controller(spec, plant, obs)
@@ -95,8 +97,6 @@ def test_the_weak_scene_needs_its_controller_file() -> None:
 
 
 def test_a_narrow_controller_box_is_pointed_out(capsys: pytest.CaptureFixture[str]) -> None:
-    from cadet_ppl.experiments.manipulation import warn_narrow_workspace
-
     note = warn_narrow_workspace(CadetConfig(), "pancreas_weak")
     assert note is not None and "examples/pancreas_weak.toml" in note
     assert "workspace_mm" in capsys.readouterr().err

@@ -82,22 +82,29 @@ def test_bad_input() -> None:
     assert CadetConfig().initial_evidence == CadetConfig.paper().initial_evidence == "per_cycle"
 
 
+def _after_window(seed: int, density: float, **kw):
+    """A pancreas_weak controller just past its N_0 initial probes (weak-scene settings)."""
+    spec = TrialSpec(
+        scenario="pancreas_weak",
+        seed=seed,
+        config=CadetConfig(
+            workspace_mm=200.0, gp_outputscale=0.01, target_noise_source="initial_probes", **kw
+        ),
+        scenario_overrides={"adhesion_density": density},
+    )
+    plant = make_plant(spec)
+    obs, _ = plant.reset_plant(spec.seed)
+    ctrl = make_controller(spec, plant, obs)
+    for _ in range(spec.config.n_initial_probes + 1):
+        obs, _ = plant.apply(ctrl.step(obs).u)
+    return ctrl
+
+
 def test_the_controller_pools_the_initial_window() -> None:
     """pancreas_weak at density 0.6: one pooled update makes the belief Coupled."""
-    kw = dict(workspace_mm=200.0, gp_outputscale=0.01, target_noise_source="initial_probes")
     beliefs = {}
     for how in ("per_cycle", "pooled"):
-        spec = TrialSpec(
-            scenario="pancreas_weak",
-            seed=11002,
-            config=CadetConfig(initial_evidence=how, **kw),
-            scenario_overrides={"adhesion_density": 0.6},
-        )
-        plant = make_plant(spec)
-        obs, _ = plant.reset_plant(spec.seed)
-        ctrl = make_controller(spec, plant, obs)
-        for _ in range(spec.config.n_initial_probes + 1):
-            obs, _ = plant.apply(ctrl.step(obs).u)
+        ctrl = _after_window(11002, 0.6, initial_evidence=how)
         beliefs[how] = (ctrl.belief.probs.copy(), ctrl.belief.n_updates)
     assert beliefs["pooled"][1] == 1 and beliefs["per_cycle"][1] == 10
     assert beliefs["pooled"][0][1] > 0.99 > beliefs["per_cycle"][0][1]
@@ -156,28 +163,11 @@ def test_the_options_need_the_compiled_backend() -> None:
         CadetConfig(belief_backend="compiled", **kw)
 
 
-def _belief_after_window(**kw):
-    spec = TrialSpec(
-        scenario="pancreas_weak",
-        seed=11001,
-        config=CadetConfig(
-            workspace_mm=200.0, gp_outputscale=0.01, target_noise_source="initial_probes", **kw
-        ),
-        scenario_overrides={"adhesion_density": 0.2},
-    )
-    plant = make_plant(spec)
-    obs, _ = plant.reset_plant(spec.seed)
-    ctrl = make_controller(spec, plant, obs)
-    for _ in range(spec.config.n_initial_probes + 1):
-        obs, _ = plant.apply(ctrl.step(obs).u)
-    return ctrl
-
-
 def test_sequential_replay_of_the_window_equals_the_pooled_update() -> None:
     """Chain rule inside the controller: ten sequential updates = one pooled update."""
-    seq = _belief_after_window(coupled_evidence="sequential")
-    pooled = _belief_after_window(initial_evidence="pooled", coupled_evidence="sequential")
-    gp = _belief_after_window()
+    seq = _after_window(11001, 0.2, coupled_evidence="sequential")
+    pooled = _after_window(11001, 0.2, initial_evidence="pooled", coupled_evidence="sequential")
+    gp = _after_window(11001, 0.2)
     assert seq.belief.n_updates == 10 and pooled.belief.n_updates == 1
     assert np.allclose(seq.belief.log_probs, pooled.belief.log_probs, atol=1e-8)
     assert not np.allclose(gp.belief.log_probs, seq.belief.log_probs, atol=1e-3)
