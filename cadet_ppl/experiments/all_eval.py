@@ -212,6 +212,17 @@ def _headline(results: dict[str, Any]) -> list[str]:
             f"{pct(s['average_dtr'])} | {pct(p.get('success_rate'))} / "
             f"{p.get('conv_speed_x', '–')}× / {pct(p.get('average_dtr'))} |"
         )
+    tb = results.get("robustness", {}).get("transient_block", {})
+    if "cadet" in tb:
+        rest = {k: v for k, v in tb.items() if k != "cadet"}
+        for key, label in (("success_rate", "success"), ("average_dtr", "average DTR")):
+            vals = [v[key] for v in rest.values() if v.get(key) is not None]
+            if vals and tb["cadet"].get(key) is not None:
+                rows.append(
+                    f"| transient block: CADeT (ε = 0) {label} / range of the others "
+                    f"(sticky ε, ablations, baselines) | {pct(tb['cadet'][key])} / "
+                    f"{pct(min(vals))}–{pct(max(vals))} | – (Blocked need not persist, §VII-A) |"
+                )
     push = results.get("robustness", {}).get("persistent_block", {})
     others = [
         s["peak_force_x_cadet"]

@@ -19,6 +19,8 @@ the paper's coupling strength, varied by the density of connection nodes).
   (> 1: faster than the Jacobian-based controller);
 * ``average_dtr`` — the mean over trials of each trial's mean α_t over its
   task cycles;
+* ``approach_dtr`` — the same over the task cycles before e first reached
+  ε_p (a diagnostic, see :mod:`cadet_ppl.experiments.manipulation`);
 
 plus ``task_time_s``, ``conv_time_s``, ``saturated_fraction`` (the share of
 task commands issued while e > ε_p at the u_max bound: the approach is then
@@ -225,8 +227,8 @@ def report(summary: dict[str, Any], densities: list[float]) -> str:
         "Jacobian-based controller / the method's. Paper: SOFA.",
         "",
         "| method | trials | success | paper | conv. speed | paper | avg DTR | paper | "
-        "time to e ≤ ε_p (s) | task time (s) | at u_max |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "approach DTR | time to e ≤ ε_p (s) | task time (s) | at u_max |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for m, s in summary.items():
         p = ref.get(m, {})
@@ -234,7 +236,8 @@ def report(summary: dict[str, Any], densities: list[float]) -> str:
         lines.append(
             f"| {m} | {s['trials']} | {pct(s['success_rate'])} | {pct(p.get('success_rate'))} | "
             f"{cx} | {p.get('conv_speed_x', '–')}× | {pct(s['average_dtr'])} | "
-            f"{pct(p.get('average_dtr'))} | {fmt_ms(s['conv_time_s'])} | "
+            f"{pct(p.get('average_dtr'))} | {pct(s.get('approach_dtr'))} | "
+            f"{fmt_ms(s['conv_time_s'])} | "
             f"{fmt_ms(s['task_time_s'])} | {pct(s.get('saturated_fraction'))} |"
         )
     lines += _density_table(summary, densities, "success_rate", "Success rate by adhesion density:")

@@ -14,6 +14,12 @@ Metrics (:func:`task_metrics`, shared with ``cadet eval baselines``):
   ± sd over the successful trials;
 * average DTR — per trial the mean α_t over its task cycles, then the mean
   over trials (the simulator's noise-free α_t);
+* approach DTR — the same α_t over the task cycles before e first reached
+  ε_p (the transport phase every controller shares), mean over the trials
+  that did not start inside ε_p (a diagnostic: the average DTR also counts every cycle a
+  controller spends correcting near p_d, where α_t runs higher because the
+  target lags a decelerating or reversing grasper, so a controller that
+  keeps correcting — or never settles — gains average DTR there);
 * at u_max — the share of task commands issued while e > ε_p that sit at the
   u_max bound (a diagnostic: near 100 % means the approach to p_d is
   rate-limited, and every controller that points the right way is as fast).
@@ -65,6 +71,7 @@ TRIAL_COLUMNS = [
     "initial_error_mm",
     "final_error_mm",
     "average_dtr",
+    "approach_dtr",
     "probes",
     "identified_mode",
     "cycles",
@@ -143,6 +150,7 @@ def task_metrics(results: list[dict[str, Any]], eps_p: float) -> dict[str, Any]:
         "success_rate": len(ok) / n if n else None,
         "task_time_s": mean_sd([r["task_time_s"] for r in ok]),
         "average_dtr": float(np.mean([r["average_dtr"] for r in results])) if n else None,
+        "approach_dtr": mean_sd([r.get("approach_dtr") for r in results])["mean"],
         "conv_time_s": mean_sd([conv_time(r, eps_p) for r in results]),
         "final_error_mm": mean_sd([r["final_error_mm"] for r in results]),
         "probes": mean_sd([float(r["probes"]) for r in results]),
@@ -150,7 +158,7 @@ def task_metrics(results: list[dict[str, Any]], eps_p: float) -> dict[str, Any]:
     }
 
 
-PAIRED_METRICS = ("success", "average_dtr", "conv_time_s")
+PAIRED_METRICS = ("success", "average_dtr", "approach_dtr", "conv_time_s")
 
 
 def _trial_metric(r: dict[str, Any], key: str, eps_p: float) -> float | None:
@@ -173,7 +181,8 @@ def paired_differences(
     Trials are matched on ``pair_by`` (seed, and the adhesion density in
     ``cadet eval baselines``); a pair counts for a metric when both values exist
     (time to e ≤ ε_p: both reached it). ``success`` differences are in
-    [−1, 1] (a rate difference), ``average_dtr`` in DTR units, times in s.
+    [−1, 1] (a rate difference), ``average_dtr`` and ``approach_dtr`` in DTR
+    units, times in s.
     """
     from scipy.stats import t as student_t
 
@@ -201,6 +210,9 @@ def paired_differences(
     return out
 
 
+_NO_PAIR: dict[str, Any] = {"mean": None}
+
+
 def paired_table(
     paired: dict[str, dict[str, dict[str, Any]]], ours: str, label: str = "method"
 ) -> list[str]:
@@ -221,13 +233,15 @@ def paired_table(
         "* marks an interval that excludes 0 (a difference the trials resolve) "
         "with a mean non-zero at the printed precision.",
         "",
-        f"| {label} | success (pp) | avg DTR (pp) | time to e ≤ ε_p (s) |",
-        "|---|---|---|---|",
+        f"| {label} | success (pp) | avg DTR (pp) | approach DTR (pp) | time to e ≤ ε_p (s) |",
+        "|---|---|---|---|---|",
     ]
     for name, d in paired.items():
         lines.append(
             f"| {name} | {cell(d['success'], 100, 'pp', 1)} | "
-            f"{cell(d['average_dtr'], 100, 'pp', 2)} | {cell(d['conv_time_s'], 1, 's', 2)} |"
+            f"{cell(d['average_dtr'], 100, 'pp', 2)} | "
+            f"{cell(d.get('approach_dtr', _NO_PAIR), 100, 'pp', 2)} | "
+            f"{cell(d['conv_time_s'], 1, 's', 2)} |"
         )
     return lines
 
@@ -354,8 +368,8 @@ def report(summary: dict[str, Any]) -> str:
         "within the time limit. Task time over successful trials. Paper: SOFA.",
         "",
         "| variant | trials | success | paper | task time (s) | paper | avg DTR | paper | "
-        "time to e ≤ ε_p (s) | at u_max | wall (s) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "approach DTR | time to e ≤ ε_p (s) | at u_max | wall (s) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for v, s in summary.items():
         p = ref.get(PAPER_VARIANT.get(v, v), {})
@@ -363,6 +377,7 @@ def report(summary: dict[str, Any]) -> str:
             f"| {v} | {s['trials']} | {pct(s['success_rate'])} | {pct(p.get('success_rate'))} | "
             f"{fmt_ms(s['task_time_s'])} | {fmt_pair(p.get('task_time_s'))} | "
             f"{pct(s['average_dtr'])} | {pct(p.get('average_dtr'))} | "
+            f"{pct(s.get('approach_dtr'))} | "
             f"{fmt_ms(s['conv_time_s'])} | {pct(s.get('saturated_fraction'))} | "
             f"{s['wall_time_s']:.0f} |"
         )

@@ -34,8 +34,12 @@ mode for 3 consecutive cycles.
 
 **Manipulation through a transient block (beyond the paper's tables).** The
 same coupled tasks, obstacle and release for CADeT (ε = 0 and
-``--transition-epsilon``) and every baseline; success, task time, time to
-e ≤ ε_p and final error as in ``cadet eval baselines``.
+``--transition-epsilon``), its three component ablations and every baseline:
+the paper's simulated trials, where Blocked "need not persist throughout the
+entire trial", are where mode conditioning has something to condition on.
+Success, task time, time to e ≤ ε_p, final error, average and approach DTR as
+in ``cadet eval baselines``, and CADeT (ε = 0) minus each other controller,
+paired over the same seeds.
 
 **Pushing against a persistent block (beyond the paper's tables; its §I
 motivation).** Blocked trials (the obstacle in place from the start, p_d
@@ -66,12 +70,16 @@ import numpy as np
 
 from cadet_ppl.config import CadetConfig
 from cadet_ppl.experiments.manipulation import (
+    VARIANTS,
     add_suite_args,
     base_config,
     check_suite_args,
     conv_time,
     load_figures,
     mean_curve,
+    paired_differences,
+    paired_table,
+    ranking_note,
     suite_kwargs,
     task_metrics,
 )
@@ -333,7 +341,8 @@ def transient_block(args: argparse.Namespace, base: CadetConfig, out: Path) -> d
     The obstacle appears ahead of the target at ``--obstacle-time`` and is
     removed at ``--release-time`` (the paper's Blocked mode "need not persist
     throughout the entire trial"). CADeT with ε = 0 (the paper) and with
-    ``--transition-epsilon``, and every baseline; trials run to the cycle limit.
+    ``--transition-epsilon``, its three component ablations (ε = 0) and every
+    baseline; trials run to the cycle limit.
     """
     from cadet_ppl.baselines import BASELINES
 
@@ -348,18 +357,29 @@ def transient_block(args: argparse.Namespace, base: CadetConfig, out: Path) -> d
             "cadet",
             base.replace(transition_epsilon=args.transition_epsilon),
         ),
+        *((f"cadet_{v}", "cadet", base.replace(variant=v)) for v in VARIANTS if v != "full"),
         *((name, name, base) for name in BASELINES),
     ]
     table: dict[str, Any] = {}
+    results: dict[str, list[dict[str, Any]]] = {}
     for label, controller, cfg in runs:
         specs = coupled_specs(args, cfg, over, controller=controller, early_stop=False)
-        res = run_suite(specs, out=out, tag=f"transient_{label}", **suite_kwargs(args))
+        res = results[label] = run_suite(
+            specs, out=out, tag=f"transient_{label}", **suite_kwargs(args)
+        )
         table[label] = {
             "controller": controller,
+            "variant": cfg.variant,
             "transition_epsilon": cfg.transition_epsilon,
             "engaged": float(np.mean([r["engaged_cycles"] > 0 for r in res])),
             **task_metrics(res, cfg.settle_error_mm),
         }
+    # CADeT as the paper runs it (ε = 0) minus every other controller, same seeds
+    for label, res in results.items():
+        if label != "cadet":
+            table[label]["paired_cadet_minus"] = paired_differences(
+                results["cadet"], res, base.settle_error_mm
+            )
     return table
 
 
@@ -581,17 +601,27 @@ def report(summary: dict[str, Any]) -> str:
             "trials run to the cycle limit.",
             "",
             "| controller | ε_trans | trials | engaged | success | task time (s) | "
-            "time to e ≤ ε_p (s) | final error (mm) |",
-            "|---|---|---|---|---|---|---|---|",
+            "time to e ≤ ε_p (s) | final error (mm) | avg DTR | approach DTR |",
+            "|---|---|---|---|---|---|---|---|---|---|",
         ]
-        for label, s in summary["transient_block"].items():
+        tb = summary["transient_block"]
+        for label, s in tb.items():
             eps = f"{s['transition_epsilon']:g}" if s["controller"] == "cadet" else "–"
             lines.append(
                 f"| {label} | {eps} | {s['trials']} | {pct(s['engaged'])} | "
                 f"{pct(s['success_rate'])} | {fmt_ms(s['task_time_s'])} | "
-                f"{fmt_ms(s['conv_time_s'], 2)} | {fmt_ms(s['final_error_mm'])} |"
+                f"{fmt_ms(s['conv_time_s'], 2)} | {fmt_ms(s['final_error_mm'])} | "
+                f"{pct(s.get('average_dtr'))} | {pct(s.get('approach_dtr'))} |"
             )
-        lines.append("")
+        lines += [
+            "",
+            ranking_note(tb, "success_rate", "cadet"),
+            ranking_note(tb, "average_dtr", "cadet"),
+            "",
+        ]
+        paired = {k: s["paired_cadet_minus"] for k, s in tb.items() if "paired_cadet_minus" in s}
+        if paired:
+            lines += paired_table(paired, "cadet", "controller") + [""]
     if "persistent_block" in summary:
         lines += [
             "## Pushing against a persistent block (beyond the paper's tables)",

@@ -269,6 +269,15 @@ def summarise(
     task_cmd = (cols["kind"] == KINDS.index("task")) & moving
     task = np.zeros_like(task_cmd)
     task[1:] = task_cmd[:-1]
+    # approach DTR: the same α over the responses to the task commands issued
+    # before e first reached ε_p (the transport phase every controller shares;
+    # the cycles after it differ in number between controllers that settle and
+    # those that keep correcting, and α runs higher there: the target lags a
+    # decelerating or reversing grasper)
+    reached = np.flatnonzero(err <= spec.config.settle_error_mm)
+    first = int(reached[0]) if reached.size else len(err)
+    approach = task.copy()
+    approach[first + 1 :] = False
     # rate limit: the share of task commands issued while e > ε_p that sit at the
     # u_max bound (the target then approaches p_d as fast as the limits allow,
     # whatever the controller). Same rule for every controller.
@@ -298,6 +307,10 @@ def summarise(
         "sim_time_s": float(len(err) * period),
         "belief_conv_time_s": conv,
         "average_dtr": float(np.mean(dtr[task])) if task.any() else 0.0,
+        # None: the task started inside ε_p (no approach); 0: nothing moved before it
+        "approach_dtr": (
+            None if first == 0 else float(np.mean(dtr[approach])) if approach.any() else 0.0
+        ),
         "saturated_fraction": float(np.mean(at_limit[far])) if far.any() else None,
         "engaged_cycles": int(np.sum(cols["engaged"])),
         # compression against an obstacle (sim2d: the target–obstacle contact force,

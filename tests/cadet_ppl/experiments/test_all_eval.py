@@ -34,6 +34,7 @@ def test_tiny_all(tmp_path):
     ):
         assert part in text
     assert "paper" in text.lower()
+    assert "| transient block: CADeT (ε = 0) average DTR" in text
     walls = json.loads((tmp_path / "wall_time_s.json").read_text())
     assert set(walls) == {"modes", "manipulation", "baselines", "robustness"}
     modes = sorted(p.name for p in (tmp_path / "modes").iterdir() if p.is_dir())

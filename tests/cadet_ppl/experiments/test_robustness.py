@@ -56,8 +56,15 @@ def test_tiny_robustness(tmp_path):
     assert set(s["reachability"]) == {c for c, _, _ in robustness.REACH_CASES}
     assert len(s["switches"]) == 4
     assert s["persistent_block"]["cadet"]["trials"] == 1
+    tb = s["transient_block"]
+    ablations = {f"cadet_{v}" for v in robustness.VARIANTS if v != "full"}
+    assert ablations <= set(tb) and {"cadet", "jacobian_based", "fem_based"} <= set(tb)
+    assert {tb[k]["variant"] for k in ablations} == set(robustness.VARIANTS) - {"full"}
+    assert "paired_cadet_minus" not in tb["cadet"]
+    assert tb["fem_based"]["paired_cadet_minus"]["average_dtr"]["n"] == 1
     text = (tmp_path / "report.md").read_text()
     assert "Reachability" in text and "contamination" in text
+    assert "approach DTR" in text and "| cadet_hard_mode_mpc | 0 |" in text
     if importlib.util.find_spec("matplotlib"):
         assert (tmp_path / "fig_gp_contamination.png").is_file()
 

@@ -1,6 +1,8 @@
-"""The trial runner's quiescence early stop."""
+"""The trial runner: its quiescence early stop and the DTR of its summary."""
 
 import math
+
+import pytest
 
 from cadet_ppl.experiments.trial import _still_converging
 
@@ -12,3 +14,51 @@ def test_creeping_error_is_not_quiescence():
     assert not _still_converging(flat, 20, 0.6)
     assert not _still_converging(creep[:20], 20, 0.6)  # not a full window yet
     assert not _still_converging([math.nan] * 30, 20, 0.6)
+
+
+def _log(kinds, u_norms, dtrs, errors):
+    import numpy as np
+
+    from cadet_ppl.trial_log import KINDS, TrialRecorder
+
+    rec = TrialRecorder()
+    for k, un, a, e in zip(kinds, u_norms, dtrs, errors, strict=True):
+        rec.append(
+            t=0.0,
+            u=np.array([un, 0.0]),
+            kind=KINDS.index(k),
+            belief=np.array([0.0, 1.0, 0.0]),
+            entropy=0.0,
+            error=e,
+            engaged=False,
+            contact_force=0.0,
+            dtr=a,
+        )
+    return rec
+
+
+def test_average_and_approach_dtr_count_the_responses_to_moving_task_commands():
+    from types import SimpleNamespace
+
+    from cadet_ppl.config import CadetConfig
+    from cadet_ppl.experiments.trial import TrialSpec, summarise
+
+    spec = TrialSpec(config=CadetConfig(), controller="jacobian_based")
+    ctrl = SimpleNamespace(settled=True)
+    # row t's α is the response to row t−1's command; e first ≤ ε_p = 5 mm at row 3
+    rec = _log(
+        kinds=["probe", "task", "task", "task", "task", "task", "hold"],
+        u_norms=[5.0, 5.0, 5.0, 2.0, 0.3, 1.0, 0.0],
+        dtrs=[0.0, 0.9, 0.2, 0.2, 0.4, 9.0, 0.6],
+        errors=[9.0, 8.0, 6.0, 4.0, 3.0, 3.0, 2.0],
+    )
+    s = summarise(spec, rec, ctrl, 9.0, 0.0, None)
+    # moving task commands: rows 1, 2, 3 (‖u‖ 5, 5, 2) and 5 (1.0 > ε_u = 0.6); the
+    # probe's response (row 1) and the 0.3 mm command's response (row 5) do not count
+    assert s["average_dtr"] == pytest.approx((0.2 + 0.2 + 0.4 + 0.6) / 4)
+    # approach: commands issued before row 3, where e first reached ε_p
+    assert s["approach_dtr"] == pytest.approx((0.2 + 0.2) / 2)
+    inside = _log(["task", "hold"], [1.0, 0.0], [0.0, 0.3], [4.0, 4.0])
+    assert summarise(spec, inside, ctrl, 4.0, 0.0, None)["approach_dtr"] is None
+    still = _log(["task", "task"], [0.1, 0.1], [0.0, 0.0], [9.0, 9.0])
+    assert summarise(spec, still, ctrl, 9.0, 0.0, None)["approach_dtr"] == 0.0
