@@ -18,8 +18,9 @@ Metrics (:func:`task_metrics`, shared with ``cadet eval baselines``):
   ε_p (the transport phase every controller shares), mean over the trials
   that did not start inside ε_p (a diagnostic: the average DTR also counts every cycle a
   controller spends correcting near p_d, where α_t runs higher because the
-  target lags a decelerating or reversing grasper, so a controller that
-  keeps correcting — or never settles — gains average DTR there);
+  corrections are small and small grasper motions transmit relatively more in
+  sim2d, so a controller that keeps correcting — or never settles — gains
+  average DTR there);
 * at u_max — the share of task commands issued while e > ε_p that sit at the
   u_max bound (a diagnostic: near 100 % means the approach to p_d is
   rate-limited, and every controller that points the right way is as fast).

@@ -272,8 +272,8 @@ def summarise(
     # approach DTR: the same α over the responses to the task commands issued
     # before e first reached ε_p (the transport phase every controller shares;
     # the cycles after it differ in number between controllers that settle and
-    # those that keep correcting, and α runs higher there: the target lags a
-    # decelerating or reversing grasper)
+    # those that keep correcting, and α runs higher there: the corrections are
+    # small, and small grasper motions transmit relatively more in sim2d)
     reached = np.flatnonzero(err <= spec.config.settle_error_mm)
     first = int(reached[0]) if reached.size else len(err)
     approach = task.copy()
