@@ -8,8 +8,9 @@ Runs, into sub-directories of DIR (each resumable on its own):
 * ``manipulation/`` — the component ablation;
 * ``baselines/`` — the comparison with existing methods;
 * ``robustness/`` — GP contamination, reachability, mode switches,
-  manipulation through a transient block;
-* the figures (``--figures``, when :mod:`viz.figures` provides them);
+  manipulation through a transient block, pushing against a persistent block;
+* the paper's figures from the same data (:mod:`viz.figures`, PNG and PDF,
+  in each part's directory; ``--no-figures`` skips them);
 
 and writes ``DIR/report.md``: a headline table of the project's numbers beside
 the paper's, then every sub-report. Sizes: the sub-commands' defaults, or
@@ -61,7 +62,12 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--executor", default="local", choices=("local", "ray"))
     ap.add_argument("--ray-address", default=None)
     ap.add_argument("--out", default="runs/all")
-    ap.add_argument("--figures", action="store_true")
+    ap.add_argument(
+        "--figures",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="write the paper's figures (PNG and PDF) beside the tables (default: yes)",
+    )
     ap.add_argument("--no-progress", action="store_true")
     ap.add_argument(
         "--config", default=None, help="controller TOML ([controller] table) for every part"
@@ -147,11 +153,16 @@ def run(args: argparse.Namespace, base: CadetConfig | None = None) -> dict[str, 
             n["modes"],
             ["--policy", "eig", "--lambda-b", *(f"{lb:g}" for lb in LAMBDA_SWEEP)],
         )
+        # the policy run drew the mode figures (Fig. entropy compares the policies);
+        # the sweep adds only Fig. lambda_sensitivity, from all its λ_b
+        sweep.figures = False
         for tag, suite in modes.run(sweep, base).items():
             if tag in suites:  # eig λ_b = 0.4 resumed from its files: keep its first wall time
                 suite = dict(suite, wall_time_s=suites[tag].get("wall_time_s"))
             suites[tag] = suite
         write_text_atomic(out / "modes" / "report.md", modes.report(suites))
+        if args.figures:
+            modes.write_lambda_figure(out / "modes" / "figures", suites)
         results["modes"] = suites
         walls["modes"] = time.perf_counter() - t0
     parts = (
@@ -257,6 +268,9 @@ def report(out: Path, results: dict[str, Any], walls: dict[str, float], n: dict[
         *_headline(results),
         "",
     ]
+    figs = sorted(p.relative_to(out).as_posix() for p in out.glob("**/*.png"))
+    if figs:
+        lines += ["## Figures", "", *(f"- `{f}`" for f in figs), ""]
     for sub in ("modes", "manipulation", "baselines", "robustness"):
         path = out / sub / "report.md"
         if sub in results and path.is_file():

@@ -255,21 +255,29 @@ def write_figures(
         },
         fig_dir / "simplex",
     )
-    eig_rows = [s for s in suites.values() if s["policy"] == "eig"]
-    if len(eig_rows) > 1:
-        rows = [
-            {
-                "lambda_b": s["lambda_b"],
-                "accuracy": s["accuracy"],
-                "blocked_recall": s["blocked_recall"] or 0.0,
-                "b_to_d": s["blocked_to_decoupled"] or 0.0,
-                "conv_time_mean": s["belief_conv_time_s"]["mean"] or 0.0,
-                "conv_time_std": s["belief_conv_time_s"]["sd"] or 0.0,
-            }
-            for s in eig_rows
-        ]
-        paths += figures.plot_lambda_sensitivity(rows, fig_dir / "lambda_sensitivity")
+    paths += write_lambda_figure(fig_dir, suites)
     return paths
+
+
+def write_lambda_figure(fig_dir: Path, suites: dict[str, Any]) -> list[Path]:
+    """Fig. lambda_sensitivity from the eig suites, when there are several λ_b."""
+    from viz import figures
+
+    eig_rows = [s for s in suites.values() if s["policy"] == "eig"]
+    if len(eig_rows) < 2:
+        return []
+    rows = [
+        {
+            "lambda_b": s["lambda_b"],
+            "accuracy": s["accuracy"],
+            "blocked_recall": s["blocked_recall"] or 0.0,
+            "b_to_d": s["blocked_to_decoupled"] or 0.0,
+            "conv_time_mean": s["belief_conv_time_s"]["mean"] or 0.0,
+            "conv_time_std": s["belief_conv_time_s"]["sd"] or 0.0,
+        }
+        for s in sorted(eig_rows, key=lambda s: s["lambda_b"])
+    ]
+    return figures.plot_lambda_sensitivity(rows, fig_dir / "lambda_sensitivity")
 
 
 def args_lambdas(suites: dict[str, Any]) -> set[float]:

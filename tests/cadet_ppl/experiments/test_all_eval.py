@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import json
 
 import pytest
@@ -35,6 +36,16 @@ def test_tiny_all(tmp_path):
         assert part in text
     assert "paper" in text.lower()
     assert "| transient block: CADeT (ε = 0) average DTR" in text
+    # the paper's figures by default, each listed in the report
+    if importlib.util.find_spec("matplotlib"):
+        for fig in (
+            "modes/figures/entropy.png",
+            "modes/figures/lambda_sensitivity.png",
+            "baselines/fig_dtr.png",
+            "robustness/fig_gp_contamination.png",
+        ):
+            assert (tmp_path / fig).is_file(), fig
+            assert f"- `{fig}`" in text
     walls = json.loads((tmp_path / "wall_time_s.json").read_text())
     assert set(walls) == {"modes", "manipulation", "baselines", "robustness"}
     modes = sorted(p.name for p in (tmp_path / "modes").iterdir() if p.is_dir())
