@@ -30,7 +30,10 @@ how much the density varies the coupling strength of the scene),
 ``paired_cadet_minus`` (CADeT minus the method on the same seed and density:
 mean and 95 % t-interval of the success, average-DTR and time-to-ε_p
 differences, so a tie is told from a difference the trials resolve) and
-``dtr_curve`` (mean α_t against time, the paper's Fig. dtr, as data).
+``dtr_curve`` (the paper's Fig. dtr as data: at each time, the mean α_t over
+the trials whose response then counts towards the average DTR — a response
+to a task command above ε_u; trials that ended, probes and near-still cycles
+drop out; ``None`` where no trial has one).
 """
 
 from __future__ import annotations
@@ -145,7 +148,7 @@ def run(args: argparse.Namespace, base: CadetConfig | None = None) -> dict[str, 
         s.update(
             by_density=by_density,
             wall_time_s=time.perf_counter() - t0,
-            dtr_curve=mean_curve(allres, "dtr"),
+            dtr_curve=mean_curve(allres, "task_dtr", pad=False),
             error_curve=mean_curve(allres, "error"),
         )
         summary[method] = s

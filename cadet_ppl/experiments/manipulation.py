@@ -248,14 +248,35 @@ def paired_table(
 
 
 def mean_curve(
-    results: list[dict[str, Any]], column: str, period_s: float = 0.1
+    results: list[dict[str, Any]], column: str, period_s: float = 0.1, pad: bool = True
 ) -> dict[str, list[float]]:
-    """Mean and sd of a per-cycle column against time; trials padded with their last value."""
-    curves = [list(r["curves"][column]) for r in results if r["curves"][column]]
+    """Mean and sd of a per-cycle column against time.
+
+    ``pad``: a trial that ended holds its last value to the longest trial's end
+    (a state such as the shape error); otherwise a trial counts only while it
+    runs, and ``None`` entries (no value at that cycle) are left out too (a
+    per-response quantity such as ``task_dtr``); times with no value are
+    ``None`` (JSON null).
+    """
+    curves = [list(r["curves"].get(column) or []) for r in results]
+    curves = [c for c in curves if c]
     if not curves:
         return {"t": [], "mean": [], "sd": []}
     n = max(len(c) for c in curves)
-    arr = np.array([c + [c[-1]] * (n - len(c)) for c in curves], float)
+    arr = np.array([c + [c[-1] if pad else None] * (n - len(c)) for c in curves], float)
+    if not pad:
+        counted = np.isfinite(arr).any(axis=0)
+        mean = np.nanmean(arr[:, counted], 0).tolist()
+        sd = np.nanstd(arr[:, counted], 0).tolist()
+        out_mean: list[float | None] = [None] * n
+        out_sd: list[float | None] = [None] * n
+        for k, i in enumerate(np.flatnonzero(counted)):
+            out_mean[i], out_sd[i] = mean[k], sd[k]
+        return {
+            "t": (np.arange(n) * period_s).round(6).tolist(),
+            "mean": out_mean,  # type: ignore[dict-item]
+            "sd": out_sd,  # type: ignore[dict-item]
+        }
     return {
         "t": (np.arange(n) * period_s).round(6).tolist(),
         "mean": np.nanmean(arr, 0).tolist(),

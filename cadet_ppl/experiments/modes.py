@@ -266,12 +266,13 @@ def write_lambda_figure(fig_dir: Path, suites: dict[str, Any]) -> list[Path]:
     eig_rows = [s for s in suites.values() if s["policy"] == "eig"]
     if len(eig_rows) < 2:
         return []
+    # the suites hold rates as fractions; the figure and its table take percent
     rows = [
         {
             "lambda_b": s["lambda_b"],
-            "accuracy": s["accuracy"],
-            "blocked_recall": s["blocked_recall"] or 0.0,
-            "b_to_d": s["blocked_to_decoupled"] or 0.0,
+            "accuracy": 100.0 * s["accuracy"],
+            "blocked_recall": 100.0 * (s["blocked_recall"] or 0.0),
+            "b_to_d": 100.0 * (s["blocked_to_decoupled"] or 0.0),
             "conv_time_mean": s["belief_conv_time_s"]["mean"] or 0.0,
             "conv_time_std": s["belief_conv_time_s"]["sd"] or 0.0,
         }

@@ -3,8 +3,9 @@
 Every suite is a list of :class:`~cadet_ppl.experiments.trial.TrialSpec`. Each
 finished trial is written to ``DIR/trials/<key>.json`` (summary + curves); a
 rerun skips trials whose file exists and records the same controller
-configuration, so an interrupted suite resumes (a file written under another
-configuration is rerun and overwritten). Results
+configuration and file version (:data:`TRIAL_SCHEMA`), so an interrupted suite
+resumes (a file written under another configuration, or by an older version,
+is rerun and overwritten). Results
 come back in spec order, so they are identical whatever the executor
 (``local`` process pool or ``ray``) and the worker count: each trial depends on
 its spec (and so its seed) alone.
@@ -20,9 +21,12 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from cadet_ppl.experiments.trial import TrialSpec, config_record
+from cadet_ppl.experiments.trial import TrialSpec, config_record, dtr_responses
 
 CURVE_COLUMNS = ("t", "entropy", "error", "dtr", "kind", "engaged")
+TRIAL_SCHEMA = 2
+"""Version of a trial file's contents; a file of another version is rerun (2 added
+``approach_dtr`` and the ``task_dtr`` curve)."""
 
 
 def run_spec(spec: TrialSpec) -> dict[str, Any]:
@@ -37,6 +41,12 @@ def run_spec(spec: TrialSpec) -> dict[str, Any]:
     cols = rec.columns()
     summary["curves"] = {k: cols[k].tolist() for k in CURVE_COLUMNS}
     summary["curves"]["belief"] = cols["belief"].tolist()
+    # α_t where the average DTR counts it, None elsewhere (Fig. dtr's data)
+    task, _, _ = dtr_responses(cols, spec.config)
+    summary["curves"]["task_dtr"] = [
+        float(a) if keep else None for a, keep in zip(cols["dtr"], task, strict=True)
+    ]
+    summary["schema"] = TRIAL_SCHEMA
     summary.pop("wall_time_s_excluded", None)
     return summary
 
@@ -109,7 +119,12 @@ def run_suite(
             # a file from another controller configuration (the same trial key:
             # the key names scenario, mode, seed and overrides, not the config)
             # is rerun and overwritten, never silently reused
-            if isinstance(stored, dict) and stored.get("config") == _recorded(spec):
+            # (and one written by an older version of the trial runner)
+            if (
+                isinstance(stored, dict)
+                and stored.get("config") == _recorded(spec)
+                and stored.get("schema") == TRIAL_SCHEMA
+            ):
                 results[i] = stored
                 continue
         todo.append(i)

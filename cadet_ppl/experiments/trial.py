@@ -241,6 +241,35 @@ def identify(
     return final, False
 
 
+def dtr_responses(
+    cols: dict[str, np.ndarray], config: CadetConfig
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """Which rows' α_t the DTR metrics count: (task, approach, first row with e ≤ ε_p).
+
+    Average DTR (§VII-G): α over the responses to task commands that actually
+    move the grasper (‖u‖ > ε_u). Responses to smaller commands carry breathing
+    and noise, not transmission, and α (a ratio) explodes there. Same rule for
+    every controller. Row t's ``dtr`` is the plant's response to row t−1's u.
+
+    Approach DTR: the same responses to the task commands issued before e first
+    reached ε_p (the transport phase every controller shares). The cycles after
+    it differ in number between controllers that settle and those that keep
+    correcting, and α runs higher there: the corrections are small, and small
+    grasper motions transmit relatively more in sim2d. ``first`` is the number
+    of rows when e never reached ε_p.
+    """
+    err = np.asarray(cols["error"], float)
+    moving = np.linalg.norm(cols["u"], axis=1) > config.settle_command_mm
+    task_cmd = (cols["kind"] == KINDS.index("task")) & moving
+    task = np.zeros_like(task_cmd)
+    task[1:] = task_cmd[:-1]
+    reached = np.flatnonzero(err <= config.settle_error_mm)
+    first = int(reached[0]) if reached.size else len(err)
+    approach = task.copy()
+    approach[first + 1 :] = False
+    return task, approach, first
+
+
 def summarise(
     spec: TrialSpec,
     rec: TrialRecorder,
@@ -261,23 +290,7 @@ def summarise(
     conv = float(below[0] * period) if below.size else None
     err = cols["error"]
     dtr = cols["dtr"]
-    # average DTR (§VII-G): α over the responses to task commands that actually
-    # move the grasper (‖u‖ > ε_u). Responses to smaller commands carry breathing
-    # and noise, not transmission, and α (a ratio) explodes there. Same rule for
-    # every controller. Row t's ``dtr`` is the plant's response to row t−1's u.
-    moving = np.linalg.norm(cols["u"], axis=1) > spec.config.settle_command_mm
-    task_cmd = (cols["kind"] == KINDS.index("task")) & moving
-    task = np.zeros_like(task_cmd)
-    task[1:] = task_cmd[:-1]
-    # approach DTR: the same α over the responses to the task commands issued
-    # before e first reached ε_p (the transport phase every controller shares;
-    # the cycles after it differ in number between controllers that settle and
-    # those that keep correcting, and α runs higher there: the corrections are
-    # small, and small grasper motions transmit relatively more in sim2d)
-    reached = np.flatnonzero(err <= spec.config.settle_error_mm)
-    first = int(reached[0]) if reached.size else len(err)
-    approach = task.copy()
-    approach[first + 1 :] = False
+    task, approach, first = dtr_responses(cols, spec.config)
     # rate limit: the share of task commands issued while e > ε_p that sit at the
     # u_max bound (the target then approaches p_d as fast as the limits allow,
     # whatever the controller). Same rule for every controller.

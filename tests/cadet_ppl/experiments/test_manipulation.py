@@ -38,6 +38,17 @@ def test_conv_time_and_task_metrics_exact():
     assert c["mean"][-1] == pytest.approx((3.0 + 8.0) / 2)  # padded with the last value
 
 
+def test_unpadded_curve_counts_only_the_values_present():
+    a = {"curves": {"task_dtr": [None, 0.2, 0.4, None]}}
+    b = {"curves": {"task_dtr": [None, 0.6]}}
+    old = {"curves": {}}  # a trial file without the column
+    c = manipulation.mean_curve([a, b, old], "task_dtr", pad=False)
+    assert c["t"] == pytest.approx([0.0, 0.1, 0.2, 0.3])
+    assert c["mean"][0] is None and c["mean"][3] is None  # no trial has a value there
+    assert c["mean"][1] == pytest.approx(0.4) and c["sd"][1] == pytest.approx(0.2)
+    assert c["mean"][2] == pytest.approx(0.4)  # b ended: a alone, not b's last value
+
+
 def test_tiny_manipulation_runs_and_resumes(tmp_path):
     argv = [
         "--trials",

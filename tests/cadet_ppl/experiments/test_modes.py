@@ -6,6 +6,7 @@ import pytest
 
 from cadet_ppl.cli import main
 from cadet_ppl.config import CadetConfig
+from cadet_ppl.experiments import modes
 from cadet_ppl.experiments.modes import mode_specs
 from cadet_ppl.experiments.suite import run_suite
 
@@ -140,3 +141,34 @@ def test_resume_never_reuses_a_trial_of_another_config(tmp_path):
     b = run_suite([spec(CadetConfig(lambda_b=0.6))], out=tmp_path, progress=False)[0]
     assert b["config"]["lambda_b"] == 0.6 and b["lambda_b"] == 0.6
     assert json.loads(path.read_text())["config"]["lambda_b"] == 0.6  # overwritten
+    # a file written by an older trial runner (no approach DTR, no task_dtr curve)
+    old = {k: v for k, v in b.items() if k not in ("schema", "approach_dtr")}
+    old["curves"] = {k: v for k, v in b["curves"].items() if k != "task_dtr"}
+    path.write_text(json.dumps(old))
+    c = run_suite([spec(CadetConfig(lambda_b=0.6))], out=tmp_path, progress=False)[0]
+
+    def same(r):
+        return {k: v for k, v in r.items() if k != "wall_time_s"}
+
+    assert c["schema"] == b["schema"] and "task_dtr" in c["curves"]  # rerun, not reused
+    assert same(c) == same(b) == same(json.loads(path.read_text()))
+
+
+def test_lambda_figure_table_is_in_percent(tmp_path):
+    pytest.importorskip("matplotlib")
+    suites = {
+        f"eig_lb{lb:g}": {
+            "policy": "eig",
+            "lambda_b": lb,
+            "accuracy": acc,
+            "blocked_recall": rec,
+            "blocked_to_decoupled": b_to_d,
+            "belief_conv_time_s": {"mean": 1.0, "sd": 0.1},
+        }
+        for lb, acc, rec, b_to_d in ((0.2, 0.833, 0.5, 0.44), (0.95, 0.99, 0.97, None))
+    }
+    paths = modes.write_lambda_figure(tmp_path, suites)
+    tex = next(p for p in paths if p.suffix == ".tex").read_text()
+    assert "$0.2$ & $83.3$ & $50.0$ & $44.0$" in tex
+    assert "$0.95$ & $99.0$ & $97.0$ & $0.0$" in tex
+    assert modes.write_lambda_figure(tmp_path, dict(list(suites.items())[:1])) == []
