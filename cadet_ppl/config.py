@@ -162,6 +162,15 @@ class CadetConfig:
     """Half-width of the workspace box around the grasp start (mm). Beyond the paper."""
     planner: str = "ipopt"
     """MPC backend: ipopt (default, falls back to osqp then hold), osqp or codegen."""
+    planner_time_budget_s: float = 0.0
+    """Wall-clock deadline of one MPC solve (s): a slower answer is discarded and
+    the next stage (OSQP) answers. 0 (default): no deadline. A deadline makes a
+    trial depend on the machine's speed: with 0.05 s (this project's earlier
+    fixed value) a loaded 2-core machine sent a few IPOPT solves in an eval run to
+    OSQP, and those trials differed from a rerun in the 13th digit. Simulated
+    trials therefore run without one (one seed, one trial, bit for bit); on a
+    robot set it below the control period (``cadet dvrk run`` uses half the
+    period unless its ``[controller]`` table sets this)."""
     broyden_alpha: float = 0.5
     """α of the proxy-Jacobian (Broyden) update of Ĵ_g (Navarro-Alarcon et al. 2013)."""
     broyden_min_step_mm: float = 0.5
@@ -292,7 +301,7 @@ def _check_config(c: CadetConfig) -> None:
             )
     if c.target_noise_source not in ("config", "initial_probes"):
         raise bad("target_noise_source", "'config' or 'initial_probes'")
-    for name in ("belief_min_action_mm", "eiv_noise_mm"):
+    for name in ("belief_min_action_mm", "eiv_noise_mm", "planner_time_budget_s"):
         v = getattr(c, name)
         if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v) or v < 0:
             raise bad(name, "a finite number >= 0")

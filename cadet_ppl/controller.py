@@ -229,8 +229,13 @@ class CadetController:
         if self._planner is None:
             from ocp import make_planner
 
+            budget = self.config.planner_time_budget_s
             self._planner = make_planner(
-                self.config.planner, n_p=self.n_p, m=self.m, horizon=self.config.horizon
+                self.config.planner,
+                n_p=self.n_p,
+                m=self.m,
+                horizon=self.config.horizon,
+                time_budget_s=budget if budget > 0 else None,
             )
         return self._planner
 

@@ -62,3 +62,55 @@ def test_average_and_approach_dtr_count_the_responses_to_moving_task_commands():
     assert summarise(spec, inside, ctrl, 4.0, 0.0, None)["approach_dtr"] is None
     still = _log(["task", "task"], [0.1, 0.1], [0.0, 0.0], [9.0, 9.0])
     assert summarise(spec, still, ctrl, 9.0, 0.0, None)["approach_dtr"] == 0.0
+
+
+def test_a_slow_mpc_solve_does_not_change_a_simulated_trial(monkeypatch):
+    """One seed, one trial, bit for bit — however long a solve takes (no deadline)."""
+    import time
+
+    import numpy as np
+
+    pytest.importorskip("sim2d")
+    import ocp.ipopt_backend as ib
+    from cadet_ppl.config import CadetConfig
+    from cadet_ppl.experiments.trial import TrialSpec, run_trial
+
+    def trial(cfg):
+        _, rec = run_trial(TrialSpec(scenario="pancreas", seed=10003, config=cfg, max_cycles=16))
+        return rec.columns()
+
+    fast = trial(CadetConfig())
+    solve, calls = ib.IpoptBackend.solve_raw, []
+
+    def slow_third_solve(self, problem, params):
+        calls.append(1)
+        if len(calls) == 3:
+            time.sleep(0.06)  # a loaded machine: over the old fixed 50 ms deadline
+        return solve(self, problem, params)
+
+    monkeypatch.setattr(ib.IpoptBackend, "solve_raw", slow_third_solve)
+    slow = trial(CadetConfig())
+    assert len(calls) >= 3
+    for k in ("u", "p", "g", "belief", "error"):
+        assert np.array_equal(fast[k], slow[k]), k
+    # with a deadline the slow solve is replaced by OSQP's answer
+    calls.clear()
+    late = trial(CadetConfig(planner_time_budget_s=0.05))
+    from cadet_ppl.trial_log import BACKENDS
+
+    answered = late["backend"].tolist()
+    assert answered.count(BACKENDS.index("osqp")) == 1, answered
+    assert np.count_nonzero(fast["backend"] == BACKENDS.index("osqp")) == 0
+
+
+def test_dvrk_runner_gives_the_mpc_half_the_period_unless_configured():
+    pytest.importorskip("sim2d")
+    import sim2d
+    from cadet_ppl.dvrk.cli import _cadet
+
+    env = sim2d.make_env("pancreas", mode="coupled", seed=0)
+    obs, _ = env.reset_plant(0)
+    half = 0.5 * env.control_period_s
+    assert _cadet(env, obs, {}, 0).config.planner_time_budget_s == pytest.approx(half)
+    ctrl = _cadet(env, obs, {"planner_time_budget_s": 0.02}, 0)
+    assert ctrl.config.planner_time_budget_s == 0.02
