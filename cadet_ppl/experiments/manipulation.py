@@ -410,21 +410,60 @@ def report(summary: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
+PAIRED_FOR = {"success_rate": "success", "average_dtr": "average_dtr"}
+"""The paired-difference metric behind a summary key (see :func:`paired_differences`)."""
+
+
 def ranking_note(summary: dict[str, Any], key: str, ours: str) -> str:
-    """One sentence: does ``ours`` rank first on ``key``, as in the paper?"""
+    """One sentence: does ``ours`` rank first on ``key``, as in the paper?
+
+    Ranked on the means. Where the entries carry paired differences (``ours``
+    minus them, as ``paired_full_minus`` or ``paired_cadet_minus``), the note
+    also says which of those ahead of ``ours`` are ahead by a difference the
+    paired trials resolve (95 % interval below 0), and, when ``ours`` is first,
+    whether it is ahead of every other by a resolved difference.
+    """
     vals = {k: v[key] for k, v in summary.items() if v.get(key) is not None}
     if ours not in vals or len(vals) < 2:
         return ""
     best = max(vals.values())
     top = [k for k, v in vals.items() if v == best]
-    if top == [ours]:
-        return f"`{ours}` has the highest {key} (as in the paper)."
+    metric = PAIRED_FOR.get(key)
+
+    def paired(k: str) -> dict[str, Any] | None:
+        for field in ("paired_full_minus", "paired_cadet_minus"):
+            d = summary[k].get(field, {}).get(metric) if metric else None
+            if d and d.get("mean") is not None:
+                return dict(d)
+        return None
+
+    others = [k for k in vals if k != ours]
+    has_pairs = any(paired(k) for k in others)
     if ours in top:
-        return f"`{ours}` ties for the highest {key} with {', '.join(t for t in top if t != ours)}."
-    return (
-        f"`{ours}` does **not** have the highest {key} here (best: {', '.join(top)}); "
-        "the paper reports it first."
-    )
+        text = (
+            f"`{ours}` has the highest {key} (as in the paper)"
+            if top == [ours]
+            else f"`{ours}` ties for the highest {key} with "
+            f"{', '.join(t for t in top if t != ours)}"
+        )
+        if has_pairs:
+            clear = [k for k in others if (d := paired(k)) and d["ci_low"] > 0]
+            text += (
+                "; ahead of every other by a difference the paired trials resolve"
+                if len(clear) == len(others)
+                else f"; by a resolved paired difference ahead of {len(clear)} of {len(others)}"
+            )
+        return text + "."
+    text = f"`{ours}` does **not** have the highest {key} here (best: {', '.join(top)})"
+    if has_pairs:
+        ahead = [k for k in others if vals[k] > vals[ours]]
+        resolved = [k for k in ahead if (d := paired(k)) and d["ci_high"] < 0]
+        text += (
+            f"; ahead of it by a difference the paired trials resolve: {', '.join(resolved)}"
+            if resolved
+            else "; none of those ahead of it is ahead by a difference the paired trials resolve"
+        )
+    return text + "; the paper reports it first."
 
 
 def main(argv: list[str]) -> int:

@@ -73,3 +73,33 @@ def test_wilson_interval_covers_and_is_bounded() -> None:
     k = rng.binomial(50, 0.8, size=4000)
     cover = np.mean([lo <= 0.8 <= hi for lo, hi in (wilson_interval(x, 50) for x in k)])
     assert 0.93 < cover < 0.97
+
+
+def test_ranking_note_tells_a_resolved_lead_from_noise() -> None:
+    from cadet_ppl.experiments.manipulation import ranking_note
+
+    def entry(dtr: float, lo: float | None = None, hi: float | None = None):
+        e: dict = {"average_dtr": dtr}
+        if lo is not None:
+            e["paired_cadet_minus"] = {
+                "average_dtr": {"mean": (lo + hi) / 2, "ci_low": lo, "ci_high": hi, "n": 9}
+            }
+        return e
+
+    behind_noise = {
+        "cadet": entry(0.50),
+        "a": entry(0.51, -0.03, 0.01),
+        "b": entry(0.4, 0.05, 0.15),
+    }
+    note = ranking_note(behind_noise, "average_dtr", "cadet")
+    assert "does **not**" in note and "best: a" in note and "none of those ahead" in note
+    behind = {"cadet": entry(0.50), "a": entry(0.60, -0.12, -0.08)}
+    assert "resolve: a" in ranking_note(behind, "average_dtr", "cadet")
+    first = {"cadet": entry(0.6), "a": entry(0.5, 0.05, 0.15), "b": entry(0.55, -0.01, 0.1)}
+    assert "ahead of 1 of 2" in ranking_note(first, "average_dtr", "cadet")
+    clear = {"cadet": entry(0.6), "a": entry(0.5, 0.05, 0.15)}
+    assert "ahead of every other" in ranking_note(clear, "average_dtr", "cadet")
+    plain = {"cadet": entry(0.6), "a": entry(0.5)}  # no paired differences: the means only
+    assert ranking_note(plain, "average_dtr", "cadet") == (
+        "`cadet` has the highest average_dtr (as in the paper)."
+    )
