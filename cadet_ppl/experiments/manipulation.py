@@ -451,7 +451,8 @@ def ranking_note(summary: dict[str, Any], key: str, ours: str) -> str:
             text += (
                 "; ahead of every other by a difference the paired trials resolve"
                 if len(clear) == len(others)
-                else f"; by a resolved paired difference ahead of {len(clear)} of {len(others)}"
+                else f"; ahead of {len(clear)} of the {len(others)} others by a difference "
+                "the paired trials resolve"
             )
         return text + "."
     text = f"`{ours}` does **not** have the highest {key} here (best: {', '.join(top)})"

@@ -96,7 +96,7 @@ def test_ranking_note_tells_a_resolved_lead_from_noise() -> None:
     behind = {"cadet": entry(0.50), "a": entry(0.60, -0.12, -0.08)}
     assert "resolve: a" in ranking_note(behind, "average_dtr", "cadet")
     first = {"cadet": entry(0.6), "a": entry(0.5, 0.05, 0.15), "b": entry(0.55, -0.01, 0.1)}
-    assert "ahead of 1 of 2" in ranking_note(first, "average_dtr", "cadet")
+    assert "ahead of 1 of the 2 others" in ranking_note(first, "average_dtr", "cadet")
     clear = {"cadet": entry(0.6), "a": entry(0.5, 0.05, 0.15)}
     assert "ahead of every other" in ranking_note(clear, "average_dtr", "cadet")
     plain = {"cadet": entry(0.6), "a": entry(0.5)}  # no paired differences: the means only
