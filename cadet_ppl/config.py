@@ -163,8 +163,10 @@ class CadetConfig:
     planner: str = "ipopt"
     """MPC backend: ipopt (default, falls back to osqp then hold), osqp or codegen."""
     planner_time_budget_s: float = 0.0
-    """Wall-clock deadline of one MPC solve (s): a slower answer is discarded and
-    the next stage (OSQP) answers. 0 (default): no deadline. A deadline makes a
+    """Wall-clock budget of each MPC solver stage (s): IPOPT stops at it (its
+    ``max_wall_time``), a stage slower than it is not taken, and the next stage
+    (OSQP, then a hold) answers; the cycle can then take up to about twice the
+    budget. 0 (default): no budget. A deadline makes a
     trial depend on the machine's speed: with 0.05 s (this project's earlier
     fixed value) a loaded 2-core machine sent a few IPOPT solves in an eval run to
     OSQP, and those trials differed from a rerun in the 13th digit. Simulated

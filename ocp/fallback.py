@@ -221,7 +221,8 @@ def make_planner(
     ``backend``: ``"ipopt"`` (chain IPOPT -> OSQP -> hold), ``"osqp"`` (OSQP -> hold)
     or ``"codegen"`` (generated C -> OSQP -> hold). ``fallback=False`` keeps only
     the named solver before the hold. ``time_budget_s`` rejects a stage slower than
-    that (None: no budget); ``ipopt_options`` / ``osqp_settings`` override single
+    that (None: no budget) and is IPOPT's ``max_wall_time``, so a slow IPOPT solve
+    stops there and the next stage answers; ``ipopt_options`` / ``osqp_settings`` override single
     solver options; ``cache_dir`` is where generated C is compiled (default
     :func:`ocp.codegen.cache_dir`).
     """
@@ -236,7 +237,10 @@ def make_planner(
         if name == "ipopt":
             from ocp.ipopt_backend import IpoptBackend
 
-            return IpoptBackend(n_p, m, horizon, options=dict(ipopt_options or {}))
+            # with a budget IPOPT stops at it (its own wall clock) rather than
+            # finishing a solve whose answer would then be discarded
+            wall = {} if time_budget_s is None else {"ipopt.max_wall_time": float(time_budget_s)}
+            return IpoptBackend(n_p, m, horizon, options={**wall, **dict(ipopt_options or {})})
         if name == "osqp":
             from ocp.osqp_backend import OsqpBackend
 

@@ -125,7 +125,7 @@ def _cadet(plant: Any, obs: Any, table: dict[str, Any], seed: int) -> Any:
         ) from exc
     cfg = config_from_mapping(table, source="[controller]") if table else CadetConfig()
     if "planner_time_budget_s" not in (table or {}):
-        # a real-time loop: an MPC answer later than half the period is not waited for
+        # a real-time loop: IPOPT stops at half the period and OSQP answers instead
         cfg = cfg.replace(planner_time_budget_s=0.5 * float(plant.control_period_s))
     return make_controller(TrialSpec(config=cfg, seed=seed), plant, obs)
 

@@ -179,7 +179,7 @@ def run(args: argparse.Namespace, base: CadetConfig | None = None) -> dict[str, 
         )
         walls[name] = time.perf_counter() - t0
     write_json_atomic(out / "wall_time_s.json", walls)
-    write_text_atomic(out / "report.md", report(out, results, walls, n))
+    write_text_atomic(out / "report.md", report(out, results, walls, n, figures=args.figures))
     return results
 
 
@@ -225,15 +225,26 @@ def _headline(results: dict[str, Any]) -> list[str]:
         )
     tb = results.get("robustness", {}).get("transient_block", {})
     if "cadet" in tb:
-        rest = {k: v for k, v in tb.items() if k != "cadet"}
+        eps = f"{tb['cadet']['transition_epsilon']:g}"
+        groups = {
+            "CADeT's other settings and ablations": [
+                v for k, v in tb.items() if k != "cadet" and v["controller"] == "cadet"
+            ],
+            "the baselines": [v for v in tb.values() if v["controller"] != "cadet"],
+        }
         for key, label in (("success_rate", "success"), ("average_dtr", "average DTR")):
-            vals = [v[key] for v in rest.values() if v.get(key) is not None]
-            if vals and tb["cadet"].get(key) is not None:
-                rows.append(
-                    f"| transient block: CADeT (ε = 0) {label} / range of the others "
-                    f"(sticky ε, ablations, baselines) | {pct(tb['cadet'][key])} / "
-                    f"{pct(min(vals))}–{pct(max(vals))} | – (Blocked need not persist, §VII-A) |"
-                )
+            if tb["cadet"].get(key) is None:
+                continue
+            names, spans = [f"CADeT (ε = {eps})"], [pct(tb["cadet"][key])]
+            for name, members in groups.items():
+                vals = [v[key] for v in members if v.get(key) is not None]
+                if vals:
+                    names.append(name)
+                    spans.append(f"{pct(min(vals))}–{pct(max(vals))}")
+            rows.append(
+                f"| transient block, {label}: {' / '.join(names)} | {' / '.join(spans)} | "
+                "– (Blocked need not persist, §VII-A) |"
+            )
     push = results.get("robustness", {}).get("persistent_block", {})
     others = [
         s["peak_force_x_cadet"]
@@ -248,7 +259,15 @@ def _headline(results: dict[str, Any]) -> list[str]:
     return rows
 
 
-def report(out: Path, results: dict[str, Any], walls: dict[str, float], n: dict[str, int]) -> str:
+def report(
+    out: Path,
+    results: dict[str, Any],
+    walls: dict[str, float],
+    n: dict[str, int],
+    *,
+    figures: bool = False,
+) -> str:
+    """``DIR/report.md``: the headline, the figures this run drew, every sub-report."""
     total = sum(walls.values())
     lines = [
         "# CADeT — every simulated table (sim2d) — `cadet eval all`",
@@ -268,7 +287,15 @@ def report(out: Path, results: dict[str, Any], walls: dict[str, float], n: dict[
         *_headline(results),
         "",
     ]
-    figs = sorted(p.relative_to(out).as_posix() for p in out.glob("**/*.png"))
+    # the figures of the parts this run ran (each redraws all of its own), not
+    # whatever an earlier run left in the directory
+    figs = (
+        sorted(
+            p.relative_to(out).as_posix() for sub in results for p in (out / sub).glob("**/*.png")
+        )
+        if figures
+        else []
+    )
     if figs:
         lines += ["## Figures", "", *(f"- `{f}`" for f in figs), ""]
     for sub in ("modes", "manipulation", "baselines", "robustness"):

@@ -36,7 +36,6 @@ share (:func:`add_suite_args`, :func:`check_suite_args`).
 from __future__ import annotations
 
 import argparse
-import math
 import time
 from pathlib import Path
 from typing import Any
@@ -201,17 +200,38 @@ def paired_differences(
         if v.size == 0:
             out[key] = {"mean": None, "ci_low": None, "ci_high": None, "n": 0}
             continue
-        half = (
-            float(student_t.ppf(0.975, v.size - 1) * v.std(ddof=1) / np.sqrt(v.size))
-            if v.size > 1
-            else math.inf
-        )
         m = float(v.mean())
+        if v.size < 2:  # no interval from one pair (None, not ±inf: strict JSON)
+            out[key] = {"mean": m, "ci_low": None, "ci_high": None, "n": int(v.size)}
+            continue
+        half = float(student_t.ppf(0.975, v.size - 1) * v.std(ddof=1) / np.sqrt(v.size))
         out[key] = {"mean": m, "ci_low": m - half, "ci_high": m + half, "n": int(v.size)}
     return out
 
 
 _NO_PAIR: dict[str, Any] = {"mean": None}
+PAIRED_PRECISION = {"success": (100.0, 1), "average_dtr": (100.0, 2), "approach_dtr": (100.0, 2)}
+PAIRED_PRECISION["conv_time_s"] = (1.0, 2)
+"""(scale, printed digits) of each paired metric: pp for rates and DTR, s for times."""
+
+
+def resolved_sign(d: dict[str, Any] | None, metric: str) -> int:
+    """+1 / −1 when a paired difference is resolved above / below 0, else 0.
+
+    Resolved: the 95 % interval excludes 0 and the mean is non-zero at the
+    precision the reports print (so a −0.0025 pp gap is not called a
+    difference). The one rule for the paired tables and the ranking notes.
+    """
+    if not d or d.get("mean") is None or d.get("ci_low") is None or d.get("ci_high") is None:
+        return 0
+    scale, digits = PAIRED_PRECISION[metric]
+    if round(abs(scale * d["mean"]), digits) == 0:
+        return 0
+    if d["ci_low"] > 0:
+        return 1
+    if d["ci_high"] < 0:
+        return -1
+    return 0
 
 
 def paired_table(
@@ -219,14 +239,16 @@ def paired_table(
 ) -> list[str]:
     """Markdown rows: ``ours`` minus each other entry, paired over the same trials."""
 
-    def cell(d: dict[str, Any], scale: float, unit: str, digits: int) -> str:
+    def cell(d: dict[str, Any], metric: str, unit: str) -> str:
         if d["mean"] is None:
             return "–"
-        m, lo, hi = (scale * d[k] for k in ("mean", "ci_low", "ci_high"))
-        # resolved: the interval excludes 0 and the mean is non-zero at this precision
-        resolved = not (lo <= 0.0 <= hi) and round(abs(m), digits) > 0
+        scale, digits = PAIRED_PRECISION[metric]
+        m = scale * d["mean"]
+        if d["ci_low"] is None:
+            return f"{m:+.{digits}f} {unit} (n = {d['n']}, no interval)"
+        lo, hi = scale * d["ci_low"], scale * d["ci_high"]
         return f"{m:+.{digits}f} {unit} [{lo:+.{digits}f}, {hi:+.{digits}f}]" + (
-            " *" if resolved else ""
+            " *" if resolved_sign(d, metric) else ""
         )
 
     lines = [
@@ -239,10 +261,10 @@ def paired_table(
     ]
     for name, d in paired.items():
         lines.append(
-            f"| {name} | {cell(d['success'], 100, 'pp', 1)} | "
-            f"{cell(d['average_dtr'], 100, 'pp', 2)} | "
-            f"{cell(d.get('approach_dtr', _NO_PAIR), 100, 'pp', 2)} | "
-            f"{cell(d['conv_time_s'], 1, 's', 2)} |"
+            f"| {name} | {cell(d['success'], 'success', 'pp')} | "
+            f"{cell(d['average_dtr'], 'average_dtr', 'pp')} | "
+            f"{cell(d.get('approach_dtr', _NO_PAIR), 'approach_dtr', 'pp')} | "
+            f"{cell(d['conv_time_s'], 'conv_time_s', 's')} |"
         )
     return lines
 
@@ -337,7 +359,7 @@ def run(args: argparse.Namespace, base: CadetConfig | None = None) -> dict[str, 
             variant=variant,
             wall_time_s=time.perf_counter() - t0,
             error_curve=mean_curve(results, "error"),
-            dtr_curve=mean_curve(results, "dtr"),
+            dtr_curve=mean_curve(results, "task_dtr", pad=False),
         )
         write_csv_atomic(out / variant / "trials.csv", trial_rows(results, eps), TRIAL_COLUMNS)
         summary[variant] = s
@@ -414,14 +436,16 @@ PAIRED_FOR = {"success_rate": "success", "average_dtr": "average_dtr"}
 """The paired-difference metric behind a summary key (see :func:`paired_differences`)."""
 
 
-def ranking_note(summary: dict[str, Any], key: str, ours: str) -> str:
+def ranking_note(summary: dict[str, Any], key: str, ours: str, *, paper: bool = True) -> str:
     """One sentence: does ``ours`` rank first on ``key``, as in the paper?
 
     Ranked on the means. Where the entries carry paired differences (``ours``
     minus them, as ``paired_full_minus`` or ``paired_cadet_minus``), the note
     also says which of those ahead of ``ours`` are ahead by a difference the
-    paired trials resolve (95 % interval below 0), and, when ``ours`` is first,
-    whether it is ahead of every other by a resolved difference.
+    paired trials resolve (:func:`resolved_sign`, the paired tables' rule), and,
+    when ``ours`` is first, whether it is ahead of every other by one.
+    ``paper=False`` leaves out the comparison with the paper (for tables the
+    paper does not have).
     """
     vals = {k: v[key] for k, v in summary.items() if v.get(key) is not None}
     if ours not in vals or len(vals) < 2:
@@ -430,24 +454,25 @@ def ranking_note(summary: dict[str, Any], key: str, ours: str) -> str:
     top = [k for k, v in vals.items() if v == best]
     metric = PAIRED_FOR.get(key)
 
-    def paired(k: str) -> dict[str, Any] | None:
+    def sign(k: str) -> int | None:
+        """resolved_sign of ours − k, or None when k carries no paired difference."""
         for field in ("paired_full_minus", "paired_cadet_minus"):
             d = summary[k].get(field, {}).get(metric) if metric else None
             if d and d.get("mean") is not None:
-                return dict(d)
+                return resolved_sign(d, metric)  # type: ignore[arg-type]
         return None
 
     others = [k for k in vals if k != ours]
-    has_pairs = any(paired(k) for k in others)
+    has_pairs = any(sign(k) is not None for k in others)
     if ours in top:
         text = (
-            f"`{ours}` has the highest {key} (as in the paper)"
+            f"`{ours}` has the highest {key}" + (" (as in the paper)" if paper else "")
             if top == [ours]
             else f"`{ours}` ties for the highest {key} with "
             f"{', '.join(t for t in top if t != ours)}"
         )
         if has_pairs:
-            clear = [k for k in others if (d := paired(k)) and d["ci_low"] > 0]
+            clear = [k for k in others if sign(k) == 1]
             text += (
                 "; ahead of every other by a difference the paired trials resolve"
                 if len(clear) == len(others)
@@ -458,13 +483,13 @@ def ranking_note(summary: dict[str, Any], key: str, ours: str) -> str:
     text = f"`{ours}` does **not** have the highest {key} here (best: {', '.join(top)})"
     if has_pairs:
         ahead = [k for k in others if vals[k] > vals[ours]]
-        resolved = [k for k in ahead if (d := paired(k)) and d["ci_high"] < 0]
+        resolved = [k for k in ahead if sign(k) == -1]
         text += (
             f"; ahead of it by a difference the paired trials resolve: {', '.join(resolved)}"
             if resolved
             else "; none of those ahead of it is ahead by a difference the paired trials resolve"
         )
-    return text + "; the paper reports it first."
+    return text + ("; the paper reports it first." if paper else ".")
 
 
 def main(argv: list[str]) -> int:

@@ -10,6 +10,7 @@ the defaults (offset 0) are the evaluation seeds — tune only on offsets ≥ 10
 from __future__ import annotations
 
 import argparse
+import math
 import time
 from pathlib import Path
 from typing import Any
@@ -266,15 +267,23 @@ def write_lambda_figure(fig_dir: Path, suites: dict[str, Any]) -> list[Path]:
     eig_rows = [s for s in suites.values() if s["policy"] == "eig"]
     if len(eig_rows) < 2:
         return []
-    # the suites hold rates as fractions; the figure and its table take percent
+
+    def pct_or_nan(v: float | None) -> float:
+        return math.nan if v is None else 100.0 * v
+
+    def or_nan(v: float | None) -> float:
+        return math.nan if v is None else float(v)
+
+    # the suites hold rates as fractions; the figure and its table take percent;
+    # a missing value (no Blocked trials, never converged) is NaN, not 0
     rows = [
         {
             "lambda_b": s["lambda_b"],
-            "accuracy": 100.0 * s["accuracy"],
-            "blocked_recall": 100.0 * (s["blocked_recall"] or 0.0),
-            "b_to_d": 100.0 * (s["blocked_to_decoupled"] or 0.0),
-            "conv_time_mean": s["belief_conv_time_s"]["mean"] or 0.0,
-            "conv_time_std": s["belief_conv_time_s"]["sd"] or 0.0,
+            "accuracy": pct_or_nan(s["accuracy"]),
+            "blocked_recall": pct_or_nan(s["blocked_recall"]),
+            "b_to_d": pct_or_nan(s["blocked_to_decoupled"]),
+            "conv_time_mean": or_nan(s["belief_conv_time_s"]["mean"]),
+            "conv_time_std": or_nan(s["belief_conv_time_s"]["sd"]),
         }
         for s in sorted(eig_rows, key=lambda s: s["lambda_b"])
     ]

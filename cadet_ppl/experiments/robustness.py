@@ -615,8 +615,8 @@ def report(summary: dict[str, Any]) -> str:
             )
         lines += [
             "",
-            ranking_note(tb, "success_rate", "cadet"),
-            ranking_note(tb, "average_dtr", "cadet"),
+            ranking_note(tb, "success_rate", "cadet", paper=False),
+            ranking_note(tb, "average_dtr", "cadet", paper=False),
             "",
         ]
         paired = {k: s["paired_cadet_minus"] for k, s in tb.items() if "paired_cadet_minus" in s}

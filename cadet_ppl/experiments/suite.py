@@ -3,8 +3,8 @@
 Every suite is a list of :class:`~cadet_ppl.experiments.trial.TrialSpec`. Each
 finished trial is written to ``DIR/trials/<key>.json`` (summary + curves); a
 rerun skips trials whose file exists and records the same controller
-configuration and file version (:data:`TRIAL_SCHEMA`), so an interrupted suite
-resumes (a file written under another configuration, or by an older version,
+configuration, cycle limit and stopping rule (:func:`run_record`) and file
+version (:data:`TRIAL_SCHEMA`), so an interrupted suite resumes (any other file
 is rerun and overwritten). Results
 come back in spec order, so they are identical whatever the executor
 (``local`` process pool or ``ray``) and the worker count: each trial depends on
@@ -24,9 +24,14 @@ from typing import Any
 from cadet_ppl.experiments.trial import TrialSpec, config_record, dtr_responses
 
 CURVE_COLUMNS = ("t", "entropy", "error", "dtr", "kind", "engaged")
-TRIAL_SCHEMA = 2
+TRIAL_SCHEMA = 3
 """Version of a trial file's contents; a file of another version is rerun (2 added
-``approach_dtr`` and the ``task_dtr`` curve)."""
+``approach_dtr`` and the ``task_dtr`` curve, 3 the ``run`` record)."""
+
+
+def run_record(spec: TrialSpec) -> dict[str, Any]:
+    """How long a trial may run (neither is in its key or its config record)."""
+    return {"max_cycles": spec.max_cycles or spec.config.max_cycles, "early_stop": spec.early_stop}
 
 
 def run_spec(spec: TrialSpec) -> dict[str, Any]:
@@ -47,6 +52,7 @@ def run_spec(spec: TrialSpec) -> dict[str, Any]:
         float(a) if keep else None for a, keep in zip(cols["dtr"], task, strict=True)
     ]
     summary["schema"] = TRIAL_SCHEMA
+    summary["run"] = run_record(spec)
     summary.pop("wall_time_s_excluded", None)
     return summary
 
@@ -119,11 +125,13 @@ def run_suite(
             # a file from another controller configuration (the same trial key:
             # the key names scenario, mode, seed and overrides, not the config)
             # is rerun and overwritten, never silently reused
-            # (and one written by an older version of the trial runner)
+            # (nor one run to another cycle limit or stopping rule, or written
+            # by an older version of the trial runner)
             if (
                 isinstance(stored, dict)
                 and stored.get("config") == _recorded(spec)
                 and stored.get("schema") == TRIAL_SCHEMA
+                and stored.get("run") == run_record(spec)
             ):
                 results[i] = stored
                 continue

@@ -270,6 +270,18 @@ def dtr_responses(
     return task, approach, first
 
 
+def approach_dtr(dtr: np.ndarray, approach: np.ndarray, first: int) -> float | None:
+    """Mean α over the approach responses; None where there was no approach to measure.
+
+    None: the task started inside ε_p, or e reached ε_p before any task command
+    above ε_u (nothing of the controller's to measure). 0: it never reached
+    ε_p and never moved, so it transmitted nothing (the average DTR's rule).
+    """
+    if approach.any():
+        return float(np.mean(dtr[approach]))
+    return 0.0 if first >= len(dtr) else None
+
+
 def summarise(
     spec: TrialSpec,
     rec: TrialRecorder,
@@ -320,10 +332,7 @@ def summarise(
         "sim_time_s": float(len(err) * period),
         "belief_conv_time_s": conv,
         "average_dtr": float(np.mean(dtr[task])) if task.any() else 0.0,
-        # None: the task started inside ε_p (no approach); 0: nothing moved before it
-        "approach_dtr": (
-            None if first == 0 else float(np.mean(dtr[approach])) if approach.any() else 0.0
-        ),
+        "approach_dtr": approach_dtr(dtr, approach, first),
         "saturated_fraction": float(np.mean(at_limit[far])) if far.any() else None,
         "engaged_cycles": int(np.sum(cols["engaged"])),
         # compression against an obstacle (sim2d: the target–obstacle contact force,

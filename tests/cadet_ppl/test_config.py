@@ -37,6 +37,10 @@ def test_paper_defaults():
         ("control_weight_scale", "relative"),
         ("excite_coupling", "yes"),
         ("jacobian_min_pairs", 0),
+        ("planner_time_budget_s", -0.05),
+        ("planner_time_budget_s", float("inf")),
+        ("planner_time_budget_s", True),
+        ("planner_time_budget_s", "0.05"),
     ],
 )
 def test_bad_values_name_the_field(field, value):

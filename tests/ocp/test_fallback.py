@@ -56,6 +56,24 @@ def test_ipopt_over_time_budget_falls_back_to_osqp(problem):
     assert res.reason.startswith("ipopt: time budget exceeded")
 
 
+def test_the_time_budget_is_ipopts_own_wall_clock_limit(problem):
+    """A budget stops IPOPT itself (max_wall_time), not only after it finished."""
+    timed = make_planner("ipopt", N_P, M, T, time_budget_s=0.03)
+    assert timed.stages[0].options["ipopt.max_wall_time"] == 0.03
+    unbounded = make_planner("ipopt", N_P, M, T, time_budget_s=None)
+    assert "ipopt.max_wall_time" not in unbounded.stages[0].options
+    mine = make_planner(
+        "ipopt", N_P, M, T, time_budget_s=0.03, ipopt_options={"ipopt.max_wall_time": 1.0}
+    )
+    assert mine.stages[0].options["ipopt.max_wall_time"] == 1.0  # an explicit option wins
+    # IPOPT out of wall time: a non-success status, and OSQP answers
+    starved = make_planner(
+        "ipopt", N_P, M, T, time_budget_s=None, ipopt_options={"ipopt.max_wall_time": 1e-9}
+    )
+    res = starved.solve(problem)
+    assert res.backend == "osqp" and "Maximum_WallTime_Exceeded" in res.reason, res.reason
+
+
 def test_ipopt_crash_falls_back_to_osqp(problem):
     planner = make_planner("ipopt", N_P, M, T, time_budget_s=None)
 

@@ -152,6 +152,21 @@ def test_resume_never_reuses_a_trial_of_another_config(tmp_path):
 
     assert c["schema"] == b["schema"] and "task_dtr" in c["curves"]  # rerun, not reused
     assert same(c) == same(b) == same(json.loads(path.read_text()))
+    # another cycle limit or stopping rule: rerun too (a tiny run into a full run's dir)
+    for other in (
+        TrialSpec(scenario="pancreas", seed=10001, config=CadetConfig(lambda_b=0.6), max_cycles=12),
+        TrialSpec(
+            scenario="pancreas",
+            seed=10001,
+            config=CadetConfig(lambda_b=0.6),
+            max_cycles=30,
+            early_stop=False,
+        ),
+    ):
+        d = run_suite([other], out=tmp_path, progress=False)[0]
+        assert d["run"] == {"max_cycles": other.max_cycles, "early_stop": other.early_stop}
+        assert json.loads(path.read_text())["run"] == d["run"]
+    assert d["cycles"] == 30  # not the 12-cycle trial's file
 
 
 def test_lambda_figure_table_is_in_percent(tmp_path):
@@ -170,5 +185,5 @@ def test_lambda_figure_table_is_in_percent(tmp_path):
     paths = modes.write_lambda_figure(tmp_path, suites)
     tex = next(p for p in paths if p.suffix == ".tex").read_text()
     assert "$0.2$ & $83.3$ & $50.0$ & $44.0$" in tex
-    assert "$0.95$ & $99.0$ & $97.0$ & $0.0$" in tex
+    assert "$0.95$ & $99.0$ & $97.0$ & $nan$" in tex  # no B→D value: NaN, not 0
     assert modes.write_lambda_figure(tmp_path, dict(list(suites.items())[:1])) == []

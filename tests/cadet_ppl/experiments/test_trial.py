@@ -49,19 +49,23 @@ def test_average_and_approach_dtr_count_the_responses_to_moving_task_commands():
     rec = _log(
         kinds=["probe", "task", "task", "task", "task", "task", "hold"],
         u_norms=[5.0, 5.0, 5.0, 2.0, 0.3, 1.0, 0.0],
-        dtrs=[0.0, 0.9, 0.2, 0.2, 0.4, 9.0, 0.6],
+        dtrs=[0.0, 0.9, 0.2, 0.3, 0.4, 9.0, 0.6],
         errors=[9.0, 8.0, 6.0, 4.0, 3.0, 3.0, 2.0],
     )
     s = summarise(spec, rec, ctrl, 9.0, 0.0, None)
     # moving task commands: rows 1, 2, 3 (‖u‖ 5, 5, 2) and 5 (1.0 > ε_u = 0.6); the
     # probe's response (row 1) and the 0.3 mm command's response (row 5) do not count
-    assert s["average_dtr"] == pytest.approx((0.2 + 0.2 + 0.4 + 0.6) / 4)
-    # approach: commands issued before row 3, where e first reached ε_p
-    assert s["approach_dtr"] == pytest.approx((0.2 + 0.2) / 2)
+    assert s["average_dtr"] == pytest.approx((0.2 + 0.3 + 0.4 + 0.6) / 4)
+    # approach: commands issued before row 3, where e first reached ε_p (row 3's α
+    # is the response to row 2's command, the one that brought e inside ε_p)
+    assert s["approach_dtr"] == pytest.approx((0.2 + 0.3) / 2)
     inside = _log(["task", "hold"], [1.0, 0.0], [0.0, 0.3], [4.0, 4.0])
     assert summarise(spec, inside, ctrl, 4.0, 0.0, None)["approach_dtr"] is None
     still = _log(["task", "task"], [0.1, 0.1], [0.0, 0.0], [9.0, 9.0])
     assert summarise(spec, still, ctrl, 9.0, 0.0, None)["approach_dtr"] == 0.0
+    # e reached ε_p before any task command above ε_u: nothing to measure
+    drift = _log(["probe", "task", "task"], [5.0, 0.1, 2.0], [0.0, 0.5, 0.1], [9.0, 4.0, 4.0])
+    assert summarise(spec, drift, ctrl, 9.0, 0.0, None)["approach_dtr"] is None
 
 
 def test_a_slow_mpc_solve_does_not_change_a_simulated_trial(monkeypatch):
@@ -98,8 +102,8 @@ def test_a_slow_mpc_solve_does_not_change_a_simulated_trial(monkeypatch):
     late = trial(CadetConfig(planner_time_budget_s=0.05))
     from cadet_ppl.trial_log import BACKENDS
 
-    answered = late["backend"].tolist()
-    assert answered.count(BACKENDS.index("osqp")) == 1, answered
+    solved = [b for b in late["backend"].tolist() if b >= 0]  # rows that ran the MPC
+    assert solved[2] == BACKENDS.index("osqp"), solved  # the slow third solve
     assert np.count_nonzero(fast["backend"] == BACKENDS.index("osqp")) == 0
 
 
@@ -111,6 +115,10 @@ def test_dvrk_runner_gives_the_mpc_half_the_period_unless_configured():
     env = sim2d.make_env("pancreas", mode="coupled", seed=0)
     obs, _ = env.reset_plant(0)
     half = 0.5 * env.control_period_s
-    assert _cadet(env, obs, {}, 0).config.planner_time_budget_s == pytest.approx(half)
+    default = _cadet(env, obs, {}, 0)
+    assert default.config.planner_time_budget_s == pytest.approx(half)
+    assert default.planner.time_budget_s == pytest.approx(half)
     ctrl = _cadet(env, obs, {"planner_time_budget_s": 0.02}, 0)
-    assert ctrl.config.planner_time_budget_s == 0.02
+    assert ctrl.config.planner_time_budget_s == 0.02 and ctrl.planner.time_budget_s == 0.02
+    off = _cadet(env, obs, {"planner_time_budget_s": 0}, 0)  # explicitly none
+    assert off.config.planner_time_budget_s == 0 and off.planner.time_budget_s is None
