@@ -166,13 +166,14 @@ class CadetConfig:
     """Wall-clock budget of each MPC solver stage (s): IPOPT stops at it (its
     ``max_wall_time``), a stage slower than it is not taken, and the next stage
     (OSQP, then a hold) answers; the cycle can then take up to about twice the
-    budget. 0 (default): no budget. A deadline makes a
-    trial depend on the machine's speed: with 0.05 s (this project's earlier
-    fixed value) a loaded 2-core machine sent a few IPOPT solves in an eval run to
-    OSQP, and those trials differed from a rerun in the 13th digit. Simulated
-    trials therefore run without one (one seed, one trial, bit for bit); on a
-    robot set it below the control period (``cadet dvrk run`` uses half the
-    period unless its ``[controller]`` table sets this)."""
+    budget. 0 (default): no budget. A budget makes a trial depend on the
+    machine's speed: with 0.05 s (this project's earlier fixed value) a loaded
+    2-core machine sent a few IPOPT solves in an eval run to OSQP, and those
+    trials differed from a rerun in the 13th digit. Simulated trials therefore
+    run without one (one seed, one trial, bit for bit); on a robot set it below
+    the control period (``cadet dvrk run`` uses half the period unless its
+    ``[controller]`` table sets this). Beyond the paper (its QP has no solver
+    chain)."""
     broyden_alpha: float = 0.5
     """α of the proxy-Jacobian (Broyden) update of Ĵ_g (Navarro-Alarcon et al. 2013)."""
     broyden_min_step_mm: float = 0.5

@@ -137,8 +137,7 @@ class CompiledLikelihood:
                 float(np.sum(resid * resid / v)) + float(np.sum(np.log(v))) + self.n_p * LOG_2PI
             )
         else:
-            zp = self._W_R @ dp
-            lp_null = -0.5 * (float(zp @ zp) + self._const_R)
+            lp_null = self.target_null(dp)
             L1 = np.linalg.cholesky(self.coupled_noise(mu_J) + np.diag(gp_diag))
             z1 = np.linalg.solve(L1, resid)
             lp1 = -0.5 * (

@@ -209,9 +209,12 @@ def paired_differences(
     return out
 
 
-_NO_PAIR: dict[str, Any] = {"mean": None}
-PAIRED_PRECISION = {"success": (100.0, 1), "average_dtr": (100.0, 2), "approach_dtr": (100.0, 2)}
-PAIRED_PRECISION["conv_time_s"] = (1.0, 2)
+PAIRED_PRECISION = {
+    "success": (100.0, 1),
+    "average_dtr": (100.0, 2),
+    "approach_dtr": (100.0, 2),
+    "conv_time_s": (1.0, 2),
+}
 """(scale, printed digits) of each paired metric: pp for rates and DTR, s for times."""
 
 
@@ -263,7 +266,7 @@ def paired_table(
         lines.append(
             f"| {name} | {cell(d['success'], 'success', 'pp')} | "
             f"{cell(d['average_dtr'], 'average_dtr', 'pp')} | "
-            f"{cell(d.get('approach_dtr', _NO_PAIR), 'approach_dtr', 'pp')} | "
+            f"{cell(d['approach_dtr'], 'approach_dtr', 'pp')} | "
             f"{cell(d['conv_time_s'], 'conv_time_s', 's')} |"
         )
     return lines
@@ -286,24 +289,18 @@ def mean_curve(
         return {"t": [], "mean": [], "sd": []}
     n = max(len(c) for c in curves)
     arr = np.array([c + [c[-1] if pad else None] * (n - len(c)) for c in curves], float)
-    if not pad:
-        counted = np.isfinite(arr).any(axis=0)
-        mean = np.nanmean(arr[:, counted], 0).tolist()
-        sd = np.nanstd(arr[:, counted], 0).tolist()
-        out_mean: list[float | None] = [None] * n
-        out_sd: list[float | None] = [None] * n
-        for k, i in enumerate(np.flatnonzero(counted)):
-            out_mean[i], out_sd[i] = mean[k], sd[k]
-        return {
-            "t": (np.arange(n) * period_s).round(6).tolist(),
-            "mean": out_mean,  # type: ignore[dict-item]
-            "sd": out_sd,  # type: ignore[dict-item]
-        }
-    return {
-        "t": (np.arange(n) * period_s).round(6).tolist(),
-        "mean": np.nanmean(arr, 0).tolist(),
-        "sd": np.nanstd(arr, 0).tolist(),
-    }
+    t = (np.arange(n) * period_s).round(6).tolist()
+    if pad:
+        return {"t": t, "mean": np.nanmean(arr, 0).tolist(), "sd": np.nanstd(arr, 0).tolist()}
+    counted = np.isfinite(arr).any(axis=0)
+    mean, sd = np.full(n, np.nan), np.full(n, np.nan)
+    mean[counted] = np.nanmean(arr[:, counted], 0)
+    sd[counted] = np.nanstd(arr[:, counted], 0)
+
+    def nulls(v: np.ndarray) -> list[float | None]:
+        return [float(x) if c else None for x, c in zip(v, counted, strict=True)]
+
+    return {"t": t, "mean": nulls(mean), "sd": nulls(sd)}  # type: ignore[dict-item]
 
 
 def trial_rows(results: list[dict[str, Any]], eps_p: float) -> list[dict[str, Any]]:

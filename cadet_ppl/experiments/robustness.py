@@ -340,9 +340,9 @@ def transient_block(args: argparse.Namespace, base: CadetConfig, out: Path) -> d
 
     The obstacle appears ahead of the target at ``--obstacle-time`` and is
     removed at ``--release-time`` (the paper's Blocked mode "need not persist
-    throughout the entire trial"). CADeT with ε = 0 (the paper) and with
-    ``--transition-epsilon``, its three component ablations (ε = 0) and every
-    baseline; trials run to the cycle limit.
+    throughout the entire trial"). CADeT with the base configuration's ε (the
+    paper's 0 by default) and with ``--transition-epsilon``, its three component
+    ablations (the base ε) and every baseline; trials run to the cycle limit.
     """
     from cadet_ppl.baselines import BASELINES
 
@@ -374,7 +374,7 @@ def transient_block(args: argparse.Namespace, base: CadetConfig, out: Path) -> d
             "engaged": float(np.mean([r["engaged_cycles"] > 0 for r in res])),
             **task_metrics(res, cfg.settle_error_mm),
         }
-    # CADeT as the paper runs it (ε = 0) minus every other controller, same seeds
+    # CADeT (the base configuration) minus every other controller, same seeds
     for label, res in results.items():
         if label != "cadet":
             table[label]["paired_cadet_minus"] = paired_differences(

@@ -122,11 +122,9 @@ def run_suite(
                 stored = json.loads(path.read_text())
             except json.JSONDecodeError:
                 stored = None  # a damaged file is rerun
-            # a file from another controller configuration (the same trial key:
-            # the key names scenario, mode, seed and overrides, not the config)
-            # is rerun and overwritten, never silently reused
-            # (nor one run to another cycle limit or stopping rule, or written
-            # by an older version of the trial runner)
+            # the key names scenario, mode, seed and overrides only: a file from
+            # another controller configuration, cycle limit or stopping rule, or
+            # from an older trial runner, is rerun and overwritten, never reused
             if (
                 isinstance(stored, dict)
                 and stored.get("config") == _recorded(spec)

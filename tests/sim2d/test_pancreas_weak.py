@@ -70,6 +70,16 @@ def test_tasks_start_outside_eps_and_stay_in_the_workspace() -> None:
             assert np.all(np.abs(st.desired_grasp_offset_mm) <= sc.grasper.workspace_mm)
 
 
+def drive_to_goal(env, info, *, stop_when_engaged: bool = False):
+    """Drive the grasper (≤ 5 mm a cycle, 60 cycles) to the offset that produces p_d."""
+    goal = env.setup.desired_grasp_offset_mm
+    for _ in range(60):
+        _, _, _, _, info = env.step(np.clip(goal - info["grasp_offset_mm"], -5.0, 5.0))
+        if stop_when_engaged and info["engaged"]:
+            break
+    return info
+
+
 @pytest.mark.parametrize("seed", SEEDS)
 def test_decoupled_premise(seed: int) -> None:
     env = make_env(NAME, mode="decoupled", seed=seed)
@@ -85,10 +95,7 @@ def test_coupled_premise(seed: int) -> None:
     assert info["mode"] == "coupled" and not engaged.any()
     assert 0.08 <= dtr.min() and dtr.max() <= 0.25, dtr
     assert fit_linear_response(U, DG)[1] >= 0.98
-    goal = env.setup.desired_grasp_offset_mm
-    for _ in range(60):  # drive the grasper to the offset that produces p_d
-        u = np.clip(goal - info["grasp_offset_mm"], -5.0, 5.0)
-        _, _, _, _, info = env.step(u)
+    info = drive_to_goal(env, info)
     assert info["mode"] == "coupled"
     n_strands = len(env.setup.adhesion)
     assert info["adhesion_intact"] == n_strands == 10, "a strand broke on the way to p_d"
@@ -101,13 +108,9 @@ def test_blocked_stops_the_target_but_not_the_proxy(seed: int) -> None:
     U, DG, _, engaged, info = probe_from_rest(env, np.random.default_rng(seed))
     assert not engaged.any(), "the obstacle must not be engaged during the N_0 probes"
     A, _ = fit_linear_response(U, DG)
-    goal = env.setup.desired_grasp_offset_mm
-    for _ in range(60):
-        u = np.clip(goal - info["grasp_offset_mm"], -5.0, 5.0)
-        _, _, _, _, info = env.step(u)
-        if info["engaged"]:
-            break
+    info = drive_to_goal(env, info, stop_when_engaged=True)
     assert info["engaged"] and info["mode"] == "blocked"
+    goal = env.setup.desired_grasp_offset_mm
     assert info["shape_error_mm"] > EPS_P
     u = 4.0 * goal / np.linalg.norm(goal)  # a probe pushing further in
     g0 = info["proxy_features_true"]
