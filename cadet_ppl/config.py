@@ -141,6 +141,24 @@ class CadetConfig:
     while breathing and the noise in the measured Δg (which eq. L=1 treats as
     exact) bias them towards Decoupled; on pancreas_hard tuning seeds Coupled
     trials ended Coupled 65 % → 100 % of the time."""
+    release_motion_mm: float = 1.8
+    """Release test (mm; 0 is off, Algorithm 1). While the belief is confident
+    (H(b) ≤ H_th) and its MAP mode is Decoupled or Blocked (the modes in which
+    the target does not follow the proxy: their
+    target factor is Δp ~ N(0, R) whatever the action) and e_t > ε_p, a
+    response to a still robot (‖u‖ ≤ ε_u) whose mean target-feature
+    displacement exceeds this reopens the mode belief to b_0; that response
+    updates nothing else. A target that moves while the robot stands still and
+    the belief says nothing moves it has been released (or has re-attached).
+    With H(b_0) > H_th, Algorithm 1 then probes and re-identifies the mode.
+    Without it, a confident Blocked belief makes M_t ≈ 0, the MPC stops, and a
+    released obstacle is never noticed. Departure (the default). Chosen on
+    tuning seeds (≥ 10000): on still-robot cycles while engaged the mean
+    displacement was at most 0.36 mm (pancreas) and 1.27 mm (pancreas_hard,
+    pancreas_weak: breathing and σ = 0.3–0.5 mm tracking), on the first cycle
+    after a release 3.1–5.6 mm, 2.3–9.4 mm and 1.9–4.3 mm. No reopening in 30
+    persistent-block and 30 Decoupled trials run to the cycle limit (10 per
+    scene)."""
     horizon: int = 10
     """T: MPC prediction horizon (eq. qp)."""
     control_weight: float = 1.0
@@ -204,7 +222,8 @@ class CadetConfig:
         Undoes the departures that are configuration fields: R_noise fixed
         (``target_noise_source="config"``), a belief update on every cycle
         (``belief_min_action_mm=0``), no coupling-excitation probes
-        (``excite_coupling=False``), responses attributed to the commanded u_t,
+        (``excite_coupling=False``), no release test (``release_motion_mm=0``),
+        responses attributed to the commanded u_t,
         Broyden updates skipped only when ‖Δr‖ ≈ 0 (1e-3 mm), a first Jacobian
         estimate only from a full window of N_J pairs, and a constant effort
         weight R = r I (the paper gives no value; r = 0.05 was this project's
@@ -222,6 +241,7 @@ class CadetConfig:
             response_action="commanded",
             broyden_min_step_mm=1e-3,
             eiv_noise_mm=0.0,
+            release_motion_mm=0.0,
         )
         literal.update(changes)
         literal.setdefault(
@@ -304,7 +324,12 @@ def _check_config(c: CadetConfig) -> None:
             )
     if c.target_noise_source not in ("config", "initial_probes"):
         raise bad("target_noise_source", "'config' or 'initial_probes'")
-    for name in ("belief_min_action_mm", "eiv_noise_mm", "planner_time_budget_s"):
+    for name in (
+        "belief_min_action_mm",
+        "eiv_noise_mm",
+        "planner_time_budget_s",
+        "release_motion_mm",
+    ):
         v = getattr(c, name)
         if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v) or v < 0:
             raise bad(name, "a finite number >= 0")

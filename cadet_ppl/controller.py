@@ -211,6 +211,7 @@ class CadetController:
         self.cycle = 0
         self.probes = 0  # mode probes (H(b) > H_th) after the N_0 initial ones
         self.excitations = 0  # coupling-excitation probes (excite_coupling)
+        self.releases = 0  # belief reopenings by the release test (release_motion_mm)
         self._prev: Observation | None = None
         self._last_u = np.zeros(self.m)
         self._excite_pending: Array | None = None  # second half of an excitation pair
@@ -325,7 +326,10 @@ class CadetController:
                 self._initialise_from_buffer()
             return
         mu_J, var_J = self._coupling(g_prev)
-        if float(np.linalg.norm(u)) >= self.config.belief_min_action_mm:
+        if self._released(u, dp):
+            self.belief.reset()
+            self.releases += 1
+        elif float(np.linalg.norm(u)) >= self.config.belief_min_action_mm:
             self._bayes(u, dg, dp, mu_J, var_J)
         elif self._e_t > self.config.settle_error_mm:
             # a near-passive response carries no evidence, but time passes: while
@@ -336,6 +340,25 @@ class CadetController:
             # breaking the settlement window.
             self.belief.predict()
         self._admit(self.belief.probs[1], g_prev, dg, dp)
+
+    def _released(self, u: Array, dp: Array) -> bool:
+        """The release test (``release_motion_mm``; a departure, 0 = off).
+
+        True when the belief is confident (H(b) ≤ H_th) in Decoupled or Blocked (MAP), the task is
+        unfinished (e_t > ε_p), the robot stood still (‖u‖ ≤ ε_u) and the target
+        still moved by more than ``release_motion_mm`` (mean feature
+        displacement, the numerator of α_t). In both modes nothing the robot
+        does moves the target, and here the robot did nothing: the mode the
+        belief holds no longer explains the target (an obstacle released).
+        """
+        c = self.config
+        if c.release_motion_mm <= 0 or self.belief.map_mode() == 1:
+            return False
+        if self.belief.entropy() > c.entropy_threshold:
+            return False  # already open: Algorithm 1 probes anyway
+        if not self._e_t > c.settle_error_mm or float(np.linalg.norm(u)) > c.settle_command_mm:
+            return False
+        return float(shape_error(dp, np.zeros_like(dp))) > c.release_motion_mm
 
     def _bayes(self, u: Array, dg: Array, dp: Array, mu_J: Array, var_J: Array) -> None:
         """One belief update (eq. bayes); ``coupled_evidence`` picks the Coupled target factor."""

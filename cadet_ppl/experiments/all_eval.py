@@ -225,7 +225,12 @@ def _headline(results: dict[str, Any]) -> list[str]:
         )
     tb = results.get("robustness", {}).get("transient_block", {})
     if "cadet" in tb:
-        eps = f"{tb['cadet']['transition_epsilon']:g}"
+        me = tb["cadet"]
+        title = f"CADeT (ε = {me['transition_epsilon']:g}" + (
+            f", release test {me['release_motion_mm']:g} mm)"
+            if me.get("release_motion_mm")
+            else ", no release test)"
+        )
         groups = {
             "CADeT's other settings and ablations": [
                 v for k, v in tb.items() if k != "cadet" and v["controller"] == "cadet"
@@ -235,7 +240,7 @@ def _headline(results: dict[str, Any]) -> list[str]:
         for key, label in (("success_rate", "success"), ("average_dtr", "average DTR")):
             if tb["cadet"].get(key) is None:
                 continue
-            names, spans = [f"CADeT (ε = {eps})"], [pct(tb["cadet"][key])]
+            names, spans = [title], [pct(me[key])]
             for name, members in groups.items():
                 vals = [v[key] for v in members if v.get(key) is not None]
                 if vals:

@@ -26,15 +26,16 @@ failure at ``--failure-time`` (Coupled → Decoupled) and with an obstacle
 appearing at ``--obstacle-time`` and removed at ``--release-time`` (Coupled →
 Blocked while engaged, → Coupled on release; these trials run to the cycle
 limit so that a controller gone quiet while blocked is still running then),
-each with ``transition_epsilon`` = 0 (the paper) and ``--transition-epsilon``
-(the sticky-HMM option). Re-identification time:
+each with ``transition_epsilon`` = 0 (the paper), with ``--transition-epsilon``
+(the sticky-HMM option) and, with ε = 0, without the release test
+(``release_motion_mm = 0``: the paper's Algorithm 1 there). Re-identification time:
 from the event (the failure time; the first engaged cycle; the first cycle
 after release) to the first cycle from which the MAP mode equals the new
 mode for 3 consecutive cycles.
 
 **Manipulation through a transient block (beyond the paper's tables).** The
-same coupled tasks, obstacle and release for CADeT (ε = 0 and
-``--transition-epsilon``), its three component ablations and every baseline:
+same coupled tasks, obstacle and release for CADeT (ε = 0, ``--transition-epsilon``,
+and without the release test), its three component ablations and every baseline:
 the paper's simulated trials, where Blocked "need not persist throughout the
 entire trial", are where mode conditioning has something to condition on.
 Success, task time, time to e ≤ ε_p, final error, average and approach DTR as
@@ -316,19 +317,25 @@ def switches(args: argparse.Namespace, base: CadetConfig, out: Path) -> dict[str
             args.obstacle_time,
         ),
     }
+    eps = args.transition_epsilon
+    conditions = (
+        ("eps0", base.replace(transition_epsilon=0.0)),
+        (f"eps{eps:g}", base.replace(transition_epsilon=eps)),
+        ("eps0_no_release", base.replace(transition_epsilon=0.0, release_motion_mm=0.0)),
+    )
     table: dict[str, Any] = {}
     for kind, (over, t_event) in events.items():
-        for eps in (0.0, args.transition_epsilon):
-            cfg = base.replace(transition_epsilon=eps)
+        for name, cfg in conditions:
             # the release is scheduled: a trial that went quiet while blocked
             # must still be running when it comes
             specs = coupled_specs(
                 args, cfg, over, early_stop=kind != "obstacle" or math.isinf(args.release_time)
             )
-            res = run_suite(specs, out=out, tag=f"switch_{kind}_eps{eps:g}", **suite_kwargs(args))
-            table[f"{kind}_eps{eps:g}"] = {
+            res = run_suite(specs, out=out, tag=f"switch_{kind}_{name}", **suite_kwargs(args))
+            table[f"{kind}_{name}"] = {
                 "event": kind,
-                "transition_epsilon": eps,
+                "transition_epsilon": cfg.transition_epsilon,
+                "release_motion_mm": cfg.release_motion_mm,
                 "event_time_s": t_event,
                 **switch_metrics(res, kind, t_event, 0.1),
             }
@@ -340,9 +347,10 @@ def transient_block(args: argparse.Namespace, base: CadetConfig, out: Path) -> d
 
     The obstacle appears ahead of the target at ``--obstacle-time`` and is
     removed at ``--release-time`` (the paper's Blocked mode "need not persist
-    throughout the entire trial"). CADeT with the base configuration's ε (the
-    paper's 0 by default) and with ``--transition-epsilon``, its three component
-    ablations (the base ε) and every baseline; trials run to the cycle limit.
+    throughout the entire trial"). CADeT with the base configuration (the
+    paper's ε = 0 by default), with ``--transition-epsilon`` and without the
+    release test (``release_motion_mm = 0``), its three component ablations (the
+    base configuration) and every baseline; trials run to the cycle limit.
     """
     from cadet_ppl.baselines import BASELINES
 
@@ -357,6 +365,7 @@ def transient_block(args: argparse.Namespace, base: CadetConfig, out: Path) -> d
             "cadet",
             base.replace(transition_epsilon=args.transition_epsilon),
         ),
+        ("cadet_no_release", "cadet", base.replace(release_motion_mm=0.0)),
         *((f"cadet_{v}", "cadet", base.replace(variant=v)) for v in VARIANTS if v != "full"),
         *((name, name, base) for name in BASELINES),
     ]
@@ -371,7 +380,9 @@ def transient_block(args: argparse.Namespace, base: CadetConfig, out: Path) -> d
             "controller": controller,
             "variant": cfg.variant,
             "transition_epsilon": cfg.transition_epsilon,
+            "release_motion_mm": cfg.release_motion_mm,
             "engaged": float(np.mean([r["engaged_cycles"] > 0 for r in res])),
+            "release_resets": mean_sd([float(r.get("release_resets", 0)) for r in res])["mean"],
             **task_metrics(res, cfg.settle_error_mm),
         }
     # CADeT (the base configuration) minus every other controller, same seeds
@@ -517,6 +528,12 @@ def _at(curve: dict[str, list[float]], t: float) -> str:
     return f"{curve['mean'][k]:.1f}"
 
 
+def _release(s: dict[str, Any]) -> str:
+    """A row's release-test threshold (mm), 'off' where it does not run it."""
+    mm = s.get("release_motion_mm") or 0.0
+    return f"{mm:g}" if mm > 0 else "off"
+
+
 def report(summary: dict[str, Any]) -> str:
     lines = ["# Robustness (sim2d) — `cadet eval robustness`", ""]
     if "contamination" in summary:
@@ -579,14 +596,14 @@ def report(summary: dict[str, Any]) -> str:
             "",
             f"Re-identified: MAP = new mode for {CONSECUTIVE} consecutive cycles.",
             "",
-            "| event | ε_trans | trials | events | re-identified | time (s) | releases | "
-            "back to Coupled | time (s) |",
-            "|---|---|---|---|---|---|---|---|---|",
+            "| event | ε_trans | release test (mm) | trials | events | re-identified | "
+            "time (s) | releases | back to Coupled | time (s) |",
+            "|---|---|---|---|---|---|---|---|---|---|",
         ]
         for s in summary["switches"].values():
             lines.append(
                 f"| {s['event']} at {s['event_time_s']:g} s | "
-                f"{s['transition_epsilon']:g} | {s['trials']} | {s['events']} | "
+                f"{s['transition_epsilon']:g} | {_release(s)} | {s['trials']} | {s['events']} | "
                 f"{pct(s['reidentified'])} | {fmt_ms(s['reidentify_time_s'], 2)} | "
                 f"{s['releases']} | {pct(s['release_reidentified'])} | "
                 f"{fmt_ms(s['release_reidentify_time_s'], 2)} |"
@@ -600,15 +617,20 @@ def report(summary: dict[str, Any]) -> str:
             "(Blocked need not persist, §VII-A). Same seeds for every controller; "
             "trials run to the cycle limit.",
             "",
-            "| controller | ε_trans | trials | engaged | success | task time (s) | "
-            "time to e ≤ ε_p (s) | final error (mm) | avg DTR | approach DTR |",
-            "|---|---|---|---|---|---|---|---|---|---|",
+            "| controller | ε_trans | release test (mm) | belief reopenings | trials | "
+            "engaged | success | task time (s) | time to e ≤ ε_p (s) | final error (mm) | "
+            "avg DTR | approach DTR |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|",
         ]
         tb = summary["transient_block"]
         for label, s in tb.items():
-            eps = f"{s['transition_epsilon']:g}" if s["controller"] == "cadet" else "–"
+            cadet = s["controller"] == "cadet"
+            eps = f"{s['transition_epsilon']:g}" if cadet else "–"
+            resets = s.get("release_resets")
+            opened = f"{resets:.1f}" if cadet and resets is not None else "–"
             lines.append(
-                f"| {label} | {eps} | {s['trials']} | {pct(s['engaged'])} | "
+                f"| {label} | {eps} | {_release(s) if cadet else '–'} | {opened} | "
+                f"{s['trials']} | {pct(s['engaged'])} | "
                 f"{pct(s['success_rate'])} | {fmt_ms(s['task_time_s'])} | "
                 f"{fmt_ms(s['conv_time_s'], 2)} | {fmt_ms(s['final_error_mm'])} | "
                 f"{pct(s.get('average_dtr'))} | {pct(s.get('approach_dtr'))} |"

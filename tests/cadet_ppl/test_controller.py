@@ -164,3 +164,43 @@ def test_jacobian_min_pairs_reaches_the_gp():
     assert CadetController(paper, n_g=12, n_p=8, m=2, p_desired=np.zeros(8)).gp.min_pairs == 10
     with pytest.raises(ValueError, match="jacobian_min_pairs"):
         CFG.replace(jacobian_min_pairs=11)
+
+
+def _blocked_controller(**cfg):
+    ctrl = CadetController(CFG.replace(**cfg), n_g=12, n_p=8, m=2, p_desired=np.zeros(8))
+    ctrl.belief.update_log_likelihoods([-30.0, -30.0, 0.0])  # MAP: Blocked
+    ctrl._e_t = 10.0  # away from p_d
+    return ctrl
+
+
+def test_release_test_conditions():
+    """release_motion_mm: only a target that moves while the robot stands still,
+    away from p_d, under a confident belief in which nothing the robot does moves it."""
+    still, moved = np.zeros(2), np.full(8, 1.5)  # every feature 2.1 mm
+    ctrl = _blocked_controller()
+    assert ctrl.config.release_motion_mm == 1.8  # the default
+    assert ctrl._released(still, moved)
+    assert not ctrl._released(still, 0.5 * moved)  # 1.06 mm: within the noise
+    assert not ctrl._released(np.array([0.7, 0.0]), moved)  # the robot moved (> ε_u)
+    assert ctrl._released(np.array([0.6, 0.0]), moved)  # ‖u‖ ≤ ε_u counts as still
+    ctrl._e_t = 4.0
+    assert not ctrl._released(still, moved)  # inside ε_p: nothing to resume
+    assert not _blocked_controller(release_motion_mm=0.0)._released(still, moved)
+    decoupled = _blocked_controller()
+    decoupled.belief.update_log_likelihoods([60.0, 0.0, 0.0])
+    assert decoupled.belief.map_mode() == 0 and decoupled._released(still, moved)
+    coupled = _blocked_controller()
+    coupled.belief.update_log_likelihoods([0.0, 60.0, 0.0])
+    assert not coupled._released(still, moved)  # Coupled explains a moving target
+    assert CadetConfig.paper().release_motion_mm == 0.0
+
+
+def test_release_test_reopens_the_belief_and_nothing_else():
+    ctrl = _blocked_controller()
+    ctrl.q_n = 1  # past the initial window
+    ctrl._digest(np.zeros(2), np.zeros(12), np.full(8, 1.5), np.zeros(12))
+    np.testing.assert_allclose(ctrl.belief.probs, 1 / 3)
+    assert ctrl.releases == 1 and ctrl.belief.entropy() > ctrl.config.entropy_threshold
+    assert ctrl.gp.n_train == 0  # b1 = 1/3 < β_GP: the gate admits nothing
+    ctrl._digest(np.zeros(2), np.zeros(12), np.full(8, 1.5), np.zeros(12))
+    assert ctrl.releases == 1  # an open belief is not reopened (Algorithm 1 probes it)

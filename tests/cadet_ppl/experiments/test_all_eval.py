@@ -49,8 +49,8 @@ def test_tiny_all(tmp_path, monkeypatch):
         assert part in text
     assert "paper" in text.lower()
     assert (
-        "| transient block, average DTR: CADeT (ε = 0) / CADeT's other settings and "
-        "ablations / the baselines |" in text
+        "| transient block, average DTR: CADeT (ε = 0, release test 1.8 mm) / "
+        "CADeT's other settings and ablations / the baselines |" in text
     )
     # the paper's figures by default, each listed in the report
     if importlib.util.find_spec("matplotlib"):

@@ -10,7 +10,9 @@ import pytest
 
 pytest.importorskip("sim2d", reason="sim2d (the pymunk plant) is not importable")
 
+from cadet_ppl.config import CadetConfig  # noqa: E402
 from cadet_ppl.experiments import robustness  # noqa: E402
+from cadet_ppl.experiments.trial import TrialSpec, run_trial  # noqa: E402
 
 
 def test_frozen_target_plant_fakes_the_first_m_responses():
@@ -54,17 +56,25 @@ def test_tiny_robustness(tmp_path):
     assert set(s["contamination"]) == {"clean", "direct", "gated"}
     assert s["contamination"]["direct"]["error_curve"]["mean"]
     assert set(s["reachability"]) == {c for c, _, _ in robustness.REACH_CASES}
-    assert len(s["switches"]) == 4
+    assert set(s["switches"]) == {
+        f"{kind}_{name}"
+        for kind in ("adhesion_failure", "obstacle")
+        for name in ("eps0", "eps0.02", "eps0_no_release")
+    }
+    assert s["switches"]["obstacle_eps0_no_release"]["release_motion_mm"] == 0.0
     assert s["persistent_block"]["cadet"]["trials"] == 1
     tb = s["transient_block"]
     ablations = {f"cadet_{v}" for v in robustness.VARIANTS if v != "full"}
     assert ablations <= set(tb) and {"cadet", "jacobian_based", "fem_based"} <= set(tb)
     assert {tb[k]["variant"] for k in ablations} == set(robustness.VARIANTS) - {"full"}
+    assert tb["cadet"]["release_motion_mm"] == 1.8
+    assert tb["cadet_no_release"]["release_motion_mm"] == 0.0
+    assert "| cadet_no_release | 0 | off |" in (tmp_path / "report.md").read_text()
     assert "paired_cadet_minus" not in tb["cadet"]
     assert tb["fem_based"]["paired_cadet_minus"]["average_dtr"]["n"] == 1
     text = (tmp_path / "report.md").read_text()
     assert "Reachability" in text and "contamination" in text
-    assert "approach DTR" in text and "| cadet_hard_mode_mpc | 0 |" in text
+    assert "approach DTR" in text and "| cadet_hard_mode_mpc | 0 | 1.8 |" in text
     if importlib.util.find_spec("matplotlib"):
         assert (tmp_path / "fig_gp_contamination.png").is_file()
 
@@ -133,3 +143,29 @@ def test_excitation_probes_teach_a_rank_deficient_coupling():
     excited = trial()
     assert excited["success"] and excited["excitation_probes"] >= 2
     assert trial(excite_coupling=False)["excitation_probes"] == 0
+
+
+def test_release_test_resumes_after_an_obstacle_release():
+    """Transient block, one tuning seed: without the release test the confident
+    Blocked belief stops the MPC and the released target stays short of p_d; with
+    it the target's own motion at the release reopens the belief, a probe finds
+    it coupled again, and the task ends inside ε_p."""
+    over = {"obstacle_appear_time_s": 1.2, "obstacle_release_time_s": 4.0}
+
+    def trial(**cfg):
+        spec = TrialSpec(
+            scenario="pancreas",
+            seed=11000,
+            config=CadetConfig(**cfg),
+            max_cycles=120,
+            scenario_overrides=over,
+            early_stop=False,
+        )
+        return run_trial(spec)[0]
+
+    paper = trial(release_motion_mm=0.0)
+    assert paper["engaged_cycles"] > 0 and paper["release_resets"] == 0
+    assert not paper["success"] and paper["final_error_mm"] > 5.0
+    ours = trial()
+    assert ours["release_resets"] == 1 and ours["probes"] >= 1
+    assert ours["success"] and ours["final_error_mm"] < 5.0
