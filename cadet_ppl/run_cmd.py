@@ -202,6 +202,11 @@ def print_summary(s: dict[str, Any]) -> None:
         f"probes {s['probes']} (+{s['config']['n_initial_probes']} initial"
         + (f", +{s['excitation_probes']} excitation" if s.get("excitation_probes") else "")
         + ")"
+        + (
+            f"  belief reopened {s['release_resets']}× (release test)"
+            if s.get("release_resets")
+            else ""
+        )
     )
     print(
         f"error {s['initial_error_mm']:.2f} mm -> {s['final_error_mm']:.2f} mm  "

@@ -41,6 +41,9 @@ def test_paper_defaults():
         ("planner_time_budget_s", float("inf")),
         ("planner_time_budget_s", True),
         ("planner_time_budget_s", "0.05"),
+        ("release_motion_mm", -1.0),
+        ("release_motion_mm", float("nan")),
+        ("release_motion_mm", "1.8"),
     ],
 )
 def test_bad_values_name_the_field(field, value):
