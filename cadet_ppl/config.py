@@ -144,21 +144,28 @@ class CadetConfig:
     release_motion_mm: float = 1.8
     """Release test (mm; 0 is off, Algorithm 1). While the belief is confident
     (H(b) ≤ H_th) and its MAP mode is Decoupled or Blocked (the modes in which
-    the target does not follow the proxy: their
-    target factor is Δp ~ N(0, R) whatever the action) and e_t > ε_p, a
-    response to a still robot (‖u‖ ≤ ε_u) whose mean target-feature
-    displacement exceeds this reopens the mode belief to b_0; that response
-    updates nothing else. A target that moves while the robot stands still and
+    the target does not follow the proxy: their target factor is Δp ~ N(0, R)
+    whatever the action) and e_t > ε_p, a response to a still robot
+    (‖u‖ ≤ ε_u) whose mean target-feature displacement exceeds this reopens the
+    mode belief to b_0. A target that moves while the robot stands still and
     the belief says nothing moves it has been released (or has re-attached).
     With H(b_0) > H_th, Algorithm 1 then probes and re-identifies the mode.
     Without it, a confident Blocked belief makes M_t ≈ 0, the MPC stops, and a
-    released obstacle is never noticed. Departure (the default). Chosen on
-    tuning seeds (≥ 10000): on still-robot cycles while engaged the mean
-    displacement was at most 0.36 mm (pancreas) and 1.27 mm (pancreas_hard,
-    pancreas_weak: breathing and σ = 0.3–0.5 mm tracking), on the first cycle
-    after a release 3.1–5.6 mm, 2.3–9.4 mm and 1.9–4.3 mm. No reopening in 30
-    persistent-block and 30 Decoupled trials run to the cycle limit (10 per
-    scene)."""
+    released obstacle is never noticed. Departure (the default).
+
+    The reopening response feeds neither the belief nor the GP (its gate
+    included); with ``coupled_evidence = "sequential"`` that evidence keeps its
+    own response history. There is no refractory period: where a still target
+    moves this much while truly Blocked or Decoupled, the belief would reopen
+    each time it has settled again, and the robot would probe each time (on a
+    robot, set it above the tracked target's still-robot motion, or 0).
+
+    Chosen on tuning seeds (≥ 10000): on still-robot cycles while engaged the
+    mean displacement was at most 0.36 mm (pancreas) and 1.27 mm
+    (pancreas_hard, pancreas_weak: breathing and σ = 0.3–0.5 mm tracking), on
+    the first cycle after a release 3.1–5.6 mm, 2.3–9.4 mm and 1.9–4.3 mm. No
+    reopening in 30 persistent-block and 30 Decoupled trials run to the cycle
+    limit (10 per scene)."""
     horizon: int = 10
     """T: MPC prediction horizon (eq. qp)."""
     control_weight: float = 1.0

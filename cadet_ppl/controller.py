@@ -211,7 +211,7 @@ class CadetController:
         self.cycle = 0
         self.probes = 0  # mode probes (H(b) > H_th) after the N_0 initial ones
         self.excitations = 0  # coupling-excitation probes (excite_coupling)
-        self.releases = 0  # belief reopenings by the release test (release_motion_mm)
+        self.release_resets = 0  # belief reopenings by the release test (release_motion_mm)
         self._prev: Observation | None = None
         self._last_u = np.zeros(self.m)
         self._excite_pending: Array | None = None  # second half of an excitation pair
@@ -325,11 +325,14 @@ class CadetController:
             if len(self.buffer) >= self.config.n_initial_probes:
                 self._initialise_from_buffer()
             return
-        mu_J, var_J = self._coupling(g_prev)
         if self._released(u, dp):
+            # the response belongs to no mode the belief holds: it reopens the
+            # belief and feeds neither it nor the gate and the GP
             self.belief.reset()
-            self.releases += 1
-        elif float(np.linalg.norm(u)) >= self.config.belief_min_action_mm:
+            self.release_resets += 1
+            return
+        mu_J, var_J = self._coupling(g_prev)
+        if float(np.linalg.norm(u)) >= self.config.belief_min_action_mm:
             self._bayes(u, dg, dp, mu_J, var_J)
         elif self._e_t > self.config.settle_error_mm:
             # a near-passive response carries no evidence, but time passes: while
@@ -354,8 +357,8 @@ class CadetController:
         c = self.config
         if c.release_motion_mm <= 0 or self.belief.map_mode() == 1:
             return False
-        if self.belief.entropy() > c.entropy_threshold:
-            return False  # already open: Algorithm 1 probes anyway
+        if self.settled or self.belief.entropy() > c.entropy_threshold:
+            return False  # settled: the trial holds; open: Algorithm 1 probes (policy permitting)
         if not self._e_t > c.settle_error_mm or float(np.linalg.norm(u)) > c.settle_command_mm:
             return False
         return float(shape_error(dp, np.zeros_like(dp))) > c.release_motion_mm

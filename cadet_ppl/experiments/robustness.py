@@ -26,9 +26,10 @@ failure at ``--failure-time`` (Coupled → Decoupled) and with an obstacle
 appearing at ``--obstacle-time`` and removed at ``--release-time`` (Coupled →
 Blocked while engaged, → Coupled on release; these trials run to the cycle
 limit so that a controller gone quiet while blocked is still running then),
-each with ``transition_epsilon`` = 0 (the paper), with ``--transition-epsilon``
+each with ``transition_epsilon`` = 0 (the paper's), with ``--transition-epsilon``
 (the sticky-HMM option) and, with ε = 0, without the release test
-(``release_motion_mm = 0``: the paper's Algorithm 1 there). Re-identification time:
+(``release_motion_mm = 0``: the paper's Algorithm 1 there; left out when the
+base configuration already runs without it). Re-identification time:
 from the event (the failure time; the first engaged cycle; the first cycle
 after release) to the first cycle from which the MAP mode equals the new
 mode for 3 consecutive cycles.
@@ -39,8 +40,9 @@ and without the release test), its three component ablations and every baseline:
 the paper's simulated trials, where Blocked "need not persist throughout the
 entire trial", are where mode conditioning has something to condition on.
 Success, task time, time to e ≤ ε_p, final error, average and approach DTR as
-in ``cadet eval baselines``, and CADeT (ε = 0) minus each other controller,
-paired over the same seeds.
+in ``cadet eval baselines``, and CADeT (the base configuration) minus each
+other controller, paired over the same seeds. The no-release row is left out
+when the base configuration already runs without the test.
 
 **Pushing against a persistent block (beyond the paper's tables; its §I
 motivation).** Blocked trials (the obstacle in place from the start, p_d
@@ -318,11 +320,14 @@ def switches(args: argparse.Namespace, base: CadetConfig, out: Path) -> dict[str
         ),
     }
     eps = args.transition_epsilon
-    conditions = (
+    conditions = [
         ("eps0", base.replace(transition_epsilon=0.0)),
         (f"eps{eps:g}", base.replace(transition_epsilon=eps)),
-        ("eps0_no_release", base.replace(transition_epsilon=0.0, release_motion_mm=0.0)),
-    )
+    ]
+    if base.release_motion_mm > 0:
+        conditions.append(
+            ("eps0_no_release", base.replace(transition_epsilon=0.0, release_motion_mm=0.0))
+        )
     table: dict[str, Any] = {}
     for kind, (over, t_event) in events.items():
         for name, cfg in conditions:
@@ -365,7 +370,11 @@ def transient_block(args: argparse.Namespace, base: CadetConfig, out: Path) -> d
             "cadet",
             base.replace(transition_epsilon=args.transition_epsilon),
         ),
-        ("cadet_no_release", "cadet", base.replace(release_motion_mm=0.0)),
+        *(
+            [("cadet_no_release", "cadet", base.replace(release_motion_mm=0.0))]
+            if base.release_motion_mm > 0
+            else []
+        ),
         *((f"cadet_{v}", "cadet", base.replace(variant=v)) for v in VARIANTS if v != "full"),
         *((name, name, base) for name in BASELINES),
     ]

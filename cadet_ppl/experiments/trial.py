@@ -321,7 +321,7 @@ def summarise(
         "final_entropy": float(entropy[-1]),
         "probes": int(getattr(ctrl, "probes", 0)),
         "excitation_probes": int(getattr(ctrl, "excitations", 0)),
-        "release_resets": int(getattr(ctrl, "releases", 0)),
+        "release_resets": int(getattr(ctrl, "release_resets", 0)),
         "initial_error_mm": float(initial_error) if initial_error is not None else None,
         "final_error_mm": float(err[-1]),
         "settled": bool(getattr(ctrl, "settled", False)),

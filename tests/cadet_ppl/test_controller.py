@@ -195,12 +195,13 @@ def test_release_test_conditions():
     assert CadetConfig.paper().release_motion_mm == 0.0
 
 
-def test_release_test_reopens_the_belief_and_nothing_else():
-    ctrl = _blocked_controller()
+@pytest.mark.parametrize("variant", ["full", "direct_gp_update"])
+def test_release_test_reopens_the_belief_and_feeds_nothing(variant):
+    ctrl = _blocked_controller(variant=variant)
     ctrl.q_n = 1  # past the initial window
     ctrl._digest(np.zeros(2), np.zeros(12), np.full(8, 1.5), np.zeros(12))
     np.testing.assert_allclose(ctrl.belief.probs, 1 / 3)
-    assert ctrl.releases == 1 and ctrl.belief.entropy() > ctrl.config.entropy_threshold
-    assert ctrl.gp.n_train == 0  # b1 = 1/3 < β_GP: the gate admits nothing
+    assert ctrl.release_resets == 1 and ctrl.belief.entropy() > ctrl.config.entropy_threshold
+    assert ctrl.gp.n_window == 0  # no pair admitted, not even by the ungated variant
     ctrl._digest(np.zeros(2), np.zeros(12), np.full(8, 1.5), np.zeros(12))
-    assert ctrl.releases == 1  # an open belief is not reopened (Algorithm 1 probes it)
+    assert ctrl.release_resets == 1  # an open belief is not reopened (Algorithm 1 probes it)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib.util
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -169,3 +170,17 @@ def test_release_test_resumes_after_an_obstacle_release():
     ours = trial()
     assert ours["release_resets"] == 1 and ours["probes"] >= 1
     assert ours["success"] and ours["final_error_mm"] < 5.0
+
+
+def test_no_release_rows_only_where_the_base_runs_the_test(tmp_path):
+    """With the release test already off (the paper's file), the no-release row
+    and condition would repeat the base configuration: they are left out."""
+    paper = Path(__file__).resolve().parents[3] / "examples" / "paper.toml"
+    argv = ["--part", "transient_block", "switches", "--trials", "1", "--max-cycles", "15"]
+    argv += ["--config", str(paper), "--workers", "1", "--no-progress", "--out", str(tmp_path)]
+    assert robustness.main(argv) == 0
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert "cadet_no_release" not in s["transient_block"]
+    assert s["transient_block"]["cadet"]["release_motion_mm"] == 0.0
+    assert not any(k.endswith("_no_release") for k in s["switches"])
+    assert "| cadet | 0 | off |" in (tmp_path / "report.md").read_text()
