@@ -43,7 +43,7 @@ from cadet_ppl.likelihood import (
     CoupledResponseEvidence,
     pooled_window_log_likelihoods,
 )
-from cadet_ppl.metrics import Settlement, shape_error
+from cadet_ppl.metrics import Settlement, mean_displacement, shape_error
 from cadet_ppl.plant import Observation
 from cadet_ppl.probing import Prober
 from cadet_ppl.proxy_jacobian import BroydenJacobian
@@ -347,12 +347,13 @@ class CadetController:
     def _released(self, u: Array, dp: Array) -> bool:
         """The release test (``release_motion_mm``; a departure, 0 = off).
 
-        True when the belief is confident (H(b) ≤ H_th) in Decoupled or Blocked (MAP), the task is
-        unfinished (e_t > ε_p), the robot stood still (‖u‖ ≤ ε_u) and the target
-        still moved by more than ``release_motion_mm`` (mean feature
-        displacement, the numerator of α_t). In both modes nothing the robot
-        does moves the target, and here the robot did nothing: the mode the
-        belief holds no longer explains the target (an obstacle released).
+        True when the belief is confident (H(b) ≤ H_th) in Decoupled or Blocked
+        (MAP), the trial has not settled and is unfinished (e_t > ε_p), the
+        robot stood still (‖u‖ ≤ ε_u), and the target still moved by more than
+        ``release_motion_mm`` (mean feature displacement, the numerator of α_t).
+        In both modes nothing the robot does moves the target, and here the
+        robot did nothing: the mode the belief holds no longer explains the
+        target (an obstacle released).
         """
         c = self.config
         if c.release_motion_mm <= 0 or self.belief.map_mode() == 1:
@@ -361,7 +362,7 @@ class CadetController:
             return False  # settled: the trial holds; open: Algorithm 1 probes (policy permitting)
         if not self._e_t > c.settle_error_mm or float(np.linalg.norm(u)) > c.settle_command_mm:
             return False
-        return float(shape_error(dp, np.zeros_like(dp))) > c.release_motion_mm
+        return float(mean_displacement(dp)) > c.release_motion_mm
 
     def _bayes(self, u: Array, dg: Array, dp: Array, mu_J: Array, var_J: Array) -> None:
         """One belief update (eq. bayes); ``coupled_evidence`` picks the Coupled target factor."""

@@ -52,6 +52,19 @@ def shape_error(p: ArrayLike, p_desired: ArrayLike, *, dim: int = 2) -> float | 
     return float(e) if e.ndim == 0 else e
 
 
+def mean_displacement(d: ArrayLike, *, dim: int = 2) -> float | Array:
+    """Mean feature displacement (1/N)·Σ_i ‖Δx_i‖₂ (mm): the numerator and denominator of α_t.
+
+    ``d``: (..., dim·N) flattened displacements. Returns a float for 1-D input.
+    """
+    m = _mean_norm(_points("d", d, dim))
+    return float(m) if m.ndim == 0 else m
+
+
+def _mean_norm(points: Array) -> Array:
+    return np.linalg.norm(points, axis=-1).mean(axis=-1)
+
+
 def deformation_transmission_ratio(
     dp: ArrayLike, dg: ArrayLike, *, eps_dtr: float = DEFAULT_EPS_DTR_MM, dim: int = 2
 ) -> float | Array:
@@ -72,9 +85,7 @@ def deformation_transmission_ratio(
         raise ValueError(
             f"dg: expected the same leading shape as dp {P.shape[:-2]}, got {G.shape[:-2]}"
         )
-    a = np.linalg.norm(P, axis=-1).mean(axis=-1) / (
-        np.linalg.norm(G, axis=-1).mean(axis=-1) + eps_dtr
-    )
+    a = _mean_norm(P) / (_mean_norm(G) + eps_dtr)
     return float(a) if a.ndim == 0 else a
 
 

@@ -238,7 +238,7 @@ def _headline(results: dict[str, Any]) -> list[str]:
             "the baselines": [v for v in tb.values() if v["controller"] != "cadet"],
         }
         for key, label in (("success_rate", "success"), ("average_dtr", "average DTR")):
-            if tb["cadet"].get(key) is None:
+            if me.get(key) is None:
                 continue
             names, spans = [title], [pct(me[key])]
             for name, members in groups.items():

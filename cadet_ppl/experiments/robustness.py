@@ -370,14 +370,11 @@ def transient_block(args: argparse.Namespace, base: CadetConfig, out: Path) -> d
             "cadet",
             base.replace(transition_epsilon=args.transition_epsilon),
         ),
-        *(
-            [("cadet_no_release", "cadet", base.replace(release_motion_mm=0.0))]
-            if base.release_motion_mm > 0
-            else []
-        ),
         *((f"cadet_{v}", "cadet", base.replace(variant=v)) for v in VARIANTS if v != "full"),
         *((name, name, base) for name in BASELINES),
     ]
+    if base.release_motion_mm > 0:  # else it would repeat the base configuration
+        runs.insert(2, ("cadet_no_release", "cadet", base.replace(release_motion_mm=0.0)))
     table: dict[str, Any] = {}
     results: dict[str, list[dict[str, Any]]] = {}
     for label, controller, cfg in runs:
@@ -391,7 +388,7 @@ def transient_block(args: argparse.Namespace, base: CadetConfig, out: Path) -> d
             "transition_epsilon": cfg.transition_epsilon,
             "release_motion_mm": cfg.release_motion_mm,
             "engaged": float(np.mean([r["engaged_cycles"] > 0 for r in res])),
-            "release_resets": mean_sd([float(r.get("release_resets", 0)) for r in res])["mean"],
+            "release_resets": float(np.mean([r["release_resets"] for r in res])),
             **task_metrics(res, cfg.settle_error_mm),
         }
     # CADeT (the base configuration) minus every other controller, same seeds

@@ -142,3 +142,11 @@ def test_bad_inputs():
         metrics.kl_decoupled_blocked(proxy, np.ones(3))
     with pytest.raises(ValueError, match="u: expected a finite action"):
         metrics.kl_decoupled_blocked(proxy, np.array([np.nan, 0.0]))
+
+
+def test_mean_displacement_is_the_dtr_numerator():
+    dp = np.array([3.0, 4.0, 0.0, 1.0])  # features moved 5 and 1 mm
+    assert metrics.mean_displacement(dp) == 3.0
+    assert metrics.dtr(dp, np.array([1.0, 0.0]), eps_dtr=1e-9) == pytest.approx(3.0)
+    with pytest.raises(ValueError, match="d:"):
+        metrics.mean_displacement(np.ones(3))
