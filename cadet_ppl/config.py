@@ -145,13 +145,21 @@ class CadetConfig:
     """Release test (mm; 0 is off, Algorithm 1). While the belief is confident
     (H(b) ≤ H_th) and its MAP mode is Decoupled or Blocked (the modes in which
     the target does not follow the proxy: their target factor is Δp ~ N(0, R)
-    whatever the action) and e_t > ε_p, a response to a still robot
-    (‖u‖ ≤ ε_u) whose mean target-feature displacement exceeds this reopens the
-    mode belief to b_0. A target that moves while the robot stands still and
-    the belief says nothing moves it has been released (or has re-attached).
-    With H(b_0) > H_th, Algorithm 1 then probes and re-identifies the mode.
-    Without it, a confident Blocked belief makes M_t ≈ 0, the MPC stops, and a
-    released obstacle is never noticed. Departure (the default).
+    whatever the action) and the trial has not settled, a response to a still
+    robot (‖u‖ ≤ ε_u) whose mean target-feature displacement exceeds this
+    reopens the mode belief to b_0. A target that moves while the robot stands
+    still and the belief says nothing moves it has been released (or has
+    re-attached). With H(b_0) > H_th, Algorithm 1 then probes and re-identifies
+    the mode. Without it, a confident Blocked belief makes M_t ≈ 0, the MPC
+    stops, and a released obstacle is never noticed. Departure (the default).
+
+    It also runs inside ε_p (until the trial settles): a released target that
+    springs back to within ε_p of p_d is re-identified as well, and the MPC
+    finishes the task instead of settling where the spring-back left it (tuning
+    seeds, transient block: final error 2.4 → 1.1 mm on pancreas and 2.7 → 1.7
+    mm on pancreas_hard; the rest are trials that settled inside ε_p against
+    the obstacle before its release). Until that change the test required
+    e_t > ε_p.
 
     The reopening response feeds neither the belief nor the GP (its gate
     included); with ``coupled_evidence = "sequential"`` that evidence keeps its

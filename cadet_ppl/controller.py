@@ -348,19 +348,20 @@ class CadetController:
         """The release test (``release_motion_mm``; a departure, 0 = off).
 
         True when the belief is confident (H(b) ≤ H_th) in Decoupled or Blocked
-        (MAP), the trial has not settled and is unfinished (e_t > ε_p), the
-        robot stood still (‖u‖ ≤ ε_u), and the target still moved by more than
-        ``release_motion_mm`` (mean feature displacement, the numerator of α_t).
-        In both modes nothing the robot does moves the target, and here the
-        robot did nothing: the mode the belief holds no longer explains the
-        target (an obstacle released).
+        (MAP), the trial has not settled, the robot stood still (‖u‖ ≤ ε_u),
+        and the target still moved by more than ``release_motion_mm`` (mean
+        feature displacement, the numerator of α_t). In both modes nothing the
+        robot does moves the target, and here the robot did nothing: the mode
+        the belief holds no longer explains the target (an obstacle released).
+        Inside ε_p too: a target that sprang back near p_d is re-identified and
+        the MPC finishes the task.
         """
         c = self.config
         if c.release_motion_mm <= 0 or self.belief.map_mode() == 1:
             return False
         if self.settled or self.belief.entropy() > c.entropy_threshold:
             return False  # settled: the trial holds; open: Algorithm 1 probes (policy permitting)
-        if not self._e_t > c.settle_error_mm or float(np.linalg.norm(u)) > c.settle_command_mm:
+        if float(np.linalg.norm(u)) > c.settle_command_mm:
             return False
         return float(mean_displacement(dp)) > c.release_motion_mm
 

@@ -175,7 +175,8 @@ def _blocked_controller(**cfg):
 
 def test_release_test_conditions():
     """release_motion_mm: only a target that moves while the robot stands still,
-    away from p_d, under a confident belief in which nothing the robot does moves it."""
+    before the trial settles, under a confident belief in which nothing the robot
+    does moves it."""
     still, moved = np.zeros(2), np.full(8, 1.5)  # every feature 2.1 mm
     ctrl = _blocked_controller()
     assert ctrl.config.release_motion_mm == 1.8  # the default
@@ -184,7 +185,9 @@ def test_release_test_conditions():
     assert not ctrl._released(np.array([0.7, 0.0]), moved)  # the robot moved (> ε_u)
     assert ctrl._released(np.array([0.6, 0.0]), moved)  # ‖u‖ ≤ ε_u counts as still
     ctrl._e_t = 4.0
-    assert not ctrl._released(still, moved)  # inside ε_p: nothing to resume
+    assert ctrl._released(still, moved)  # inside ε_p too: the task is not over
+    ctrl.settlement.count = ctrl.settlement.n_cycles
+    assert not ctrl._released(still, moved)  # settled: the trial holds
     assert not _blocked_controller(release_motion_mm=0.0)._released(still, moved)
     decoupled = _blocked_controller()
     decoupled.belief.update_log_likelihoods([60.0, 0.0, 0.0])
