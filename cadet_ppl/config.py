@@ -118,6 +118,17 @@ class CadetConfig:
     sees that one belief for every buffered pair. Use it with
     ``target_noise_source = "initial_probes"``: with R below the true noise,
     pooled noise reads as a response. Needs the compiled belief backend."""
+    pooled_noise: str = "independent"
+    """The response noise of the pooled initial window (``initial_evidence =
+    "pooled"`` only). "independent" (the default): every response's noise is
+    N(0, R) on its own, as eqs. L=0–L=2 take it. "frame_differences" (a
+    departure): a response is the difference of two tracked frames, so two
+    consecutive responses share one and their noise is correlated −½
+    (covariance −R/2; :func:`cadet_ppl.likelihood.frame_difference_rows`), for
+    the window's target factor in every mode. Along the contrast of a (d, −d)
+    probe pair the noise is then 1.5 R, which the independent model reads as a
+    small consistent response. The per-cycle updates after the window keep
+    independent noise."""
     coupled_evidence: str = "gp"
     """The Coupled target factor of the mode belief. "gp" (the default, eq. L=1):
     N(Δp; μ_J Δg, Σ^GP + R) with the gated GP. "sequential" (a departure): the
@@ -332,6 +343,10 @@ def _check_config(c: CadetConfig) -> None:
         raise bad("coupled_evidence", "'gp' or 'sequential'")
     if c.initial_evidence not in ("per_cycle", "pooled"):
         raise bad("initial_evidence", "'per_cycle' or 'pooled'")
+    if c.pooled_noise not in ("independent", "frame_differences"):
+        raise bad("pooled_noise", "'independent' or 'frame_differences'")
+    if c.pooled_noise != "independent" and c.initial_evidence != "pooled":
+        raise bad("pooled_noise", "'independent' unless initial_evidence = 'pooled'")
     for name, plain in (("coupled_evidence", "gp"), ("initial_evidence", "per_cycle")):
         if getattr(c, name) != plain and c.belief_backend != "compiled":
             raise bad(

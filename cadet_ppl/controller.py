@@ -41,6 +41,7 @@ from cadet_ppl.jacobian_gp import AdhesionJacobianGP, CoupledGate
 from cadet_ppl.likelihood import (
     CompiledLikelihood,
     CoupledResponseEvidence,
+    frame_difference_rows,
     pooled_window_log_likelihoods,
 )
 from cadet_ppl.metrics import Settlement, mean_displacement, shape_error
@@ -199,6 +200,7 @@ class CadetController:
         )
         self.gate = CoupledGate(config.gp_gate_belief, config.gp_gate_count)
         self.buffer: list[tuple[Array, Array, Array, Array]] = []  # (u, Δg, Δp, g_prev)
+        self._buffer_frames: list[int] = []  # the cycle of each buffered response's first frame
         self.likelihood: CompiledLikelihood | None = None
         self.prober: Prober | None = None
         self.proxy_jacobian: BroydenJacobian | None = None
@@ -213,6 +215,7 @@ class CadetController:
         self.excitations = 0  # coupling-excitation probes (excite_coupling)
         self.release_resets = 0  # belief reopenings by the release test (release_motion_mm)
         self._prev: Observation | None = None
+        self._prev_cycle = 0  # the cycle whose observation is self._prev
         self._last_u = np.zeros(self.m)
         self._excite_pending: Array | None = None  # second half of an excitation pair
         self._e_t = math.nan  # shape error of this cycle's observation (set once in step)
@@ -277,6 +280,7 @@ class CadetController:
         self._prev = Observation(
             g.copy(), p.copy(), obs.time_s, np.asarray(obs.grasp_offset_mm, dtype=float).copy()
         )
+        self._prev_cycle = self.cycle
         if self.settled:
             cmd = self._emit(np.zeros(self.m), KIND_HOLD, p, status="settled")
         elif self.q_n == 0:
@@ -322,6 +326,7 @@ class CadetController:
             self.proxy_jacobian.update(u, dg)
         if self.q_n == 0:
             self.buffer.append((u.copy(), dg.copy(), dp.copy(), g_prev.copy()))
+            self._buffer_frames.append(self._prev_cycle)
             if len(self.buffer) >= self.config.n_initial_probes:
                 self._initialise_from_buffer()
             return
@@ -404,6 +409,7 @@ class CadetController:
             # Not in the paper: an unusable buffer (e.g. a feature jump) is
             # discarded and the initial probing phase starts again.
             self.buffer.clear()
+            self._buffer_frames.clear()
             self.fit_failures.append(str(exc))
             return
         if self.config.target_noise_source == "initial_probes":
@@ -436,9 +442,13 @@ class CadetController:
         )
         if self.config.initial_evidence == "pooled":
             dps = np.array([b[2] for b in self.buffer])
+            rows = None
+            if self.config.pooled_noise == "frame_differences":
+                frames = np.asarray(self._buffer_frames)
+                rows = frame_difference_rows(np.diff(frames) == 1)
             self.belief.update_log_likelihoods(
                 pooled_window_log_likelihoods(
-                    self.likelihood, us, dgs, dps, self.config.gp_outputscale
+                    self.likelihood, us, dgs, dps, self.config.gp_outputscale, rows
                 )
             )
             for u, dg, dp, g_prev in self.buffer:
@@ -451,6 +461,7 @@ class CadetController:
                 self._bayes(u, dg, dp, mu_J, var_J)
                 self._admit(self.belief.probs[1], g_prev, dg, dp)
         self.buffer.clear()
+        self._buffer_frames.clear()
         self.q_n = 1
 
     def _coupling(self, g: Array) -> tuple[Array, Array]:

@@ -219,7 +219,12 @@ class CompiledLikelihood:
 
 
 def pooled_window_log_likelihoods(
-    likelihood: CompiledLikelihood, us: Array, dgs: Array, dps: Array, prior_var: float
+    likelihood: CompiledLikelihood,
+    us: Array,
+    dgs: Array,
+    dps: Array,
+    prior_var: float,
+    noise_rows: Array | None = None,
 ) -> Array:
     """Per-mode log-likelihoods (3,) of a whole window of responses, the Coupled one pooled.
 
@@ -233,6 +238,12 @@ def pooled_window_log_likelihoods(
     (probe-major), y ~ N(0, I_N ⊗ R + s² (U Uᵀ) ⊗ I_{n_p}). Per-response
     scoring draws J from the prior afresh each time, so the evidence for one
     consistent, small transmission never adds up; pooled, it does.
+
+    ``noise_rows`` (N, N; None: independent responses, as in eqs. L=0–L=2) is
+    the correlation T of the noise across the window's responses
+    (``pooled_noise = "frame_differences"``: :func:`frame_difference_rows`). It
+    then replaces the independent target factor of every mode: Decoupled and
+    Blocked score the window's Δp as N(0, T ⊗ R), Coupled as above with T ⊗ R.
 
     Args: ``us`` (N, m), ``dgs`` (N, n_g), ``dps`` (N, n_p); ``prior_var`` > 0.
     """
@@ -251,10 +262,32 @@ def pooled_window_log_likelihoods(
     zero = np.zeros((n_p, DG.shape[1]))
     per = likelihood.log_likelihoods_batch(U, DG, DP, zero, zero)  # J = 0: [D, D, B]
     lp_null = np.array([likelihood.target_null(dp) for dp in DP])
-    pooled = linear_response_log_evidence(U, DP, likelihood.R, s2)
-    out = per.sum(axis=0)
-    out[1] = out[1] - float(lp_null.sum()) + pooled
+    if noise_rows is not None and np.shape(noise_rows) != (n, n):
+        raise ValueError(f"noise_rows: expected ({n}, {n}), got {np.shape(noise_rows)}")
+    pooled = linear_response_log_evidence(U, DP, likelihood.R, s2, noise_rows)
+    out = per.sum(axis=0) - float(lp_null.sum())
+    out[1] += pooled
+    if noise_rows is None:
+        out[[0, 2]] += float(lp_null.sum())
+    else:
+        null = linear_response_log_evidence(U, DP, likelihood.R, 0.0, noise_rows)
+        out[[0, 2]] += null
     return out
+
+
+def frame_difference_rows(adjacent: Array) -> Array:
+    """The noise correlation T (N, N) of N responses that are differences of tracked frames.
+
+    A response Δp_k = p_{k+1} − p_k with independent frame noise of variance
+    σ² has variance 2σ² (the R of eq. L=0), and consecutive responses share a
+    frame: their noise covariance is −σ² = −R/2. ``adjacent`` (N − 1,) bools:
+    response k + 1 starts at the frame response k ends at (the controller: the
+    buffered responses came from consecutive cycles). T = I with −½ on those
+    off-diagonal pairs.
+    """
+    adj = np.asarray(adjacent, dtype=bool).reshape(-1)
+    off = -0.5 * adj.astype(float)
+    return np.eye(adj.size + 1) + np.diag(off, 1) + np.diag(off, -1)
 
 
 def linear_response_log_evidence(

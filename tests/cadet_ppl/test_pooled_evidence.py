@@ -8,7 +8,11 @@ from scipy.stats import multivariate_normal as mvn
 
 from cadet_ppl.config import CadetConfig
 from cadet_ppl.experiments.trial import TrialSpec, make_controller, make_plant
-from cadet_ppl.likelihood import CompiledLikelihood, pooled_window_log_likelihoods
+from cadet_ppl.likelihood import (
+    CompiledLikelihood,
+    frame_difference_rows,
+    pooled_window_log_likelihoods,
+)
 from cadet_ppl.proxy_response import ProxyResponse
 
 
@@ -174,3 +178,50 @@ def test_sequential_replay_of_the_window_equals_the_pooled_update() -> None:
     # both carry the window's statistics into the later updates
     assert seq.coupled_evidence.n == pooled.coupled_evidence.n == 10
     assert np.allclose(seq.coupled_evidence.H, pooled.coupled_evidence.H)
+
+
+def test_frame_difference_rows() -> None:
+    T = frame_difference_rows([True, False, True])
+    expected = np.eye(4)
+    expected[0, 1] = expected[1, 0] = expected[2, 3] = expected[3, 2] = -0.5
+    np.testing.assert_array_equal(T, expected)  # a gap between responses 2 and 3
+    assert frame_difference_rows([]).shape == (1, 1)
+    # frames x_0..x_N with iid noise: the differences have covariance 2σ² T
+    D = np.diff(np.eye(6), axis=0)  # (5, 6): Δ_k = x_{k+1} − x_k
+    np.testing.assert_allclose(D @ D.T, 2.0 * frame_difference_rows([True] * 4))
+
+
+def test_frame_differences_closed_form() -> None:
+    """pooled_noise = "frame_differences": every mode's target factor uses T ⊗ R."""
+    lik, A, S, R, U, DG, DP = _case(4, diagonal_R=True)
+    s2 = 0.05
+    n, n_p = DP.shape
+    T = frame_difference_rows([True] * (n - 1))
+    got = pooled_window_log_likelihoods(lik, U, DG, DP, s2, T)
+    lg0 = sum(mvn.logpdf(dg, A @ u, S) for u, dg in zip(U, DG))
+    lg2 = sum(mvn.logpdf(dg, 0.4 * A @ u, S) for u, dg in zip(U, DG))
+    null = mvn.logpdf(DP.ravel(), np.zeros(n * n_p), np.kron(T, R))
+    K = np.kron(T, R) + s2 * np.kron(U @ U.T, np.eye(n_p))
+    pooled = mvn.logpdf(DP.ravel(), np.zeros(n * n_p), K)
+    assert np.allclose(got, [lg0 + null, lg0 + pooled, lg2 + null], rtol=1e-10, atol=1e-8)
+    np.testing.assert_allclose(
+        pooled_window_log_likelihoods(lik, U, DG, DP, s2, np.eye(n)),
+        pooled_window_log_likelihoods(lik, U, DG, DP, s2),
+    )
+    with pytest.raises(ValueError, match="noise_rows"):
+        pooled_window_log_likelihoods(lik, U, DG, DP, s2, np.eye(n - 1))
+    with pytest.raises(ValueError, match="CadetConfig.pooled_noise"):
+        CadetConfig(pooled_noise="ma1", initial_evidence="pooled")
+    with pytest.raises(ValueError, match="CadetConfig.pooled_noise"):
+        CadetConfig(pooled_noise="frame_differences")  # the window is not pooled
+    assert CadetConfig().pooled_noise == CadetConfig.paper().pooled_noise == "independent"
+
+
+def test_the_controller_models_shared_frames_in_the_window() -> None:
+    """The initial probes come from consecutive cycles: one frame-difference window."""
+    kw = {"initial_evidence": "pooled"}
+    plain = _after_window(11002, 0.2, **kw)
+    shared = _after_window(11002, 0.2, pooled_noise="frame_differences", **kw)
+    assert plain.belief.n_updates == shared.belief.n_updates == 1
+    assert not np.allclose(plain.belief.log_probs, shared.belief.log_probs, atol=1e-6)
+    assert shared._buffer_frames == [] and shared.q_n == 1
