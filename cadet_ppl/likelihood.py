@@ -265,13 +265,11 @@ def pooled_window_log_likelihoods(
     if noise_rows is not None and np.shape(noise_rows) != (n, n):
         raise ValueError(f"noise_rows: expected ({n}, {n}), got {np.shape(noise_rows)}")
     pooled = linear_response_log_evidence(U, DP, likelihood.R, s2, noise_rows)
-    out = per.sum(axis=0) - float(lp_null.sum())
-    out[1] += pooled
-    if noise_rows is None:
-        out[[0, 2]] += float(lp_null.sum())
-    else:
+    out = per.sum(axis=0)
+    out[1] = out[1] - float(lp_null.sum()) + pooled
+    if noise_rows is not None:
         null = linear_response_log_evidence(U, DP, likelihood.R, 0.0, noise_rows)
-        out[[0, 2]] += null
+        out[[0, 2]] = out[[0, 2]] - float(lp_null.sum()) + null
     return out
 
 
