@@ -172,6 +172,28 @@ def test_release_test_resumes_after_an_obstacle_release():
     assert ours["success"] and ours["final_error_mm"] < 5.0
 
 
+def test_release_test_runs_inside_eps_p():
+    """Transient block, one tuning seed whose released target springs back to within
+    ε_p of p_d: the release test still reopens the belief there (it is not settled),
+    and the MPC finishes the task instead of settling where the spring-back left it."""
+    spec = TrialSpec(
+        scenario="pancreas",
+        seed=11001,
+        config=CadetConfig(),
+        max_cycles=80,
+        scenario_overrides={"obstacle_appear_time_s": 1.2, "obstacle_release_time_s": 4.0},
+        early_stop=False,
+    )
+    summary, rec = run_trial(spec)
+    cols = rec.columns()
+    assert summary["release_resets"] == 1 and summary["probes"] >= 1
+    t = np.asarray(cols["t"])
+    err = np.asarray(cols["error"])
+    released = t > 4.0
+    assert err[released][0] <= spec.config.settle_error_mm  # inside ε_p at the release
+    assert summary["success"] and summary["final_error_mm"] < 1.0
+
+
 def test_no_release_rows_only_where_the_base_runs_the_test(tmp_path):
     """With the release test already off (the paper's file), the no-release row
     and condition would repeat the base configuration: they are left out."""
