@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from cadet_ppl.config import POLICIES, CadetConfig, load_config
+from sim2d.scenario import scenario_names
 
 MODE_CHOICES = ("decoupled", "coupled", "blocked")
 
@@ -19,7 +20,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument(
         "--scenario",
         default="pancreas",
-        help="pancreas | pancreas_hard | mesentery | PATH.toml (default: pancreas)",
+        help=f"{' | '.join(scenario_names())} | PATH.toml (default: pancreas)",
     )
     ap.add_argument(
         "--mode",
