@@ -126,9 +126,11 @@ class CadetConfig:
     consecutive responses share one and their noise is correlated −½
     (covariance −R/2; :func:`cadet_ppl.likelihood.frame_difference_rows`), for
     the window's target factor in every mode. Along the contrast of a (d, −d)
-    probe pair the noise is then 1.5 R, which the independent model reads as a
-    small consistent response. The per-cycle updates after the window keep
-    independent noise."""
+    probe pair the noise variance is then 1.5 times what the independent model
+    assumes, and that model reads the excess as a small consistent response.
+    The per-cycle updates after the window keep independent noise, and so does
+    the posterior over B that ``coupled_evidence = "sequential"`` carries on
+    from the window's responses."""
     coupled_evidence: str = "gp"
     """The Coupled target factor of the mode belief. "gp" (the default, eq. L=1):
     N(Δp; μ_J Δg, Σ^GP + R) with the gated GP. "sequential" (a departure): the

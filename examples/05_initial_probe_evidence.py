@@ -18,7 +18,8 @@ R_noise is estimated per trial from the opposite-pair sums, as
 (:func:`cadet_ppl.proxy_response.estimate_target_noise`), or fixed with
 ``--noise-mm``. ``--frame-correlation`` models the −½ correlation between
 consecutive responses, which share a tracked frame (the controller's models,
-eq. L=0 included, take responses as independent). The probes are the
+eq. L=0 included, take responses as independent, except the pooled window with
+``pooled_noise = "frame_differences"``). The probes are the
 controller's own (``InitialProbes`` on the trial seed), the observations
 sim2d's noisy tracked features. Printed per condition: the share of trials
 whose log Bayes factor favours Coupled, and its median. Default seeds are
@@ -71,14 +72,13 @@ def log_bayes_factors(
 
     ``frame_correlation``: noise rows correlated −½ between consecutive responses
     Δp_k = p_{k+1} − p_k, which share a tracked frame (tridiagonal T); otherwise
-    independent, as every model in the controller (eq. L=0 included) takes them.
+    independent, as the controller's models (eq. L=0 included) take them by
+    default.
     """
-    from cadet_ppl.likelihood import linear_response_log_evidence
+    from cadet_ppl.likelihood import frame_difference_rows, linear_response_log_evidence
 
     n = len(U)
-    T = np.eye(n)
-    if frame_correlation:
-        T -= 0.5 * (np.eye(n, k=1) + np.eye(n, k=-1))
+    T = frame_difference_rows(np.full(n - 1, frame_correlation))
     R = noise_var * np.eye(DP.shape[1])
     d0 = linear_response_log_evidence(U, DP, R, 0.0, T)
     return [

@@ -217,11 +217,52 @@ def test_frame_differences_closed_form() -> None:
     assert CadetConfig().pooled_noise == CadetConfig.paper().pooled_noise == "independent"
 
 
-def test_the_controller_models_shared_frames_in_the_window() -> None:
-    """The initial probes come from consecutive cycles: one frame-difference window."""
+def test_the_controller_models_shared_frames_in_the_window(monkeypatch) -> None:
+    """Responses from consecutive cycles share a frame; a lost observation breaks the chain."""
+    import dataclasses
+
+    import cadet_ppl.controller as controller_module
+
+    rows: list[np.ndarray] = []
+    real = controller_module.frame_difference_rows
+
+    def spy(adjacent):
+        rows.append(np.asarray(adjacent).copy())
+        return real(adjacent)
+
+    monkeypatch.setattr(controller_module, "frame_difference_rows", spy)
     kw = {"initial_evidence": "pooled"}
     plain = _after_window(11002, 0.2, **kw)
     shared = _after_window(11002, 0.2, pooled_noise="frame_differences", **kw)
     assert plain.belief.n_updates == shared.belief.n_updates == 1
     assert not np.allclose(plain.belief.log_probs, shared.belief.log_probs, atol=1e-6)
-    assert shared._buffer_frames == [] and shared.q_n == 1
+    assert len(rows) == 1 and rows[0].tolist() == [True] * 9  # ten consecutive responses
+
+    # the same window with the 5th observation lost (NaN): no response spans it
+    spec = TrialSpec(
+        scenario="pancreas_weak",
+        seed=11002,
+        config=CadetConfig(
+            workspace_mm=200.0,
+            gp_outputscale=0.01,
+            target_noise_source="initial_probes",
+            pooled_noise="frame_differences",
+            **kw,
+        ),
+        scenario_overrides={"adhesion_density": 0.2},
+    )
+    plant = make_plant(spec)
+    obs, _ = plant.reset_plant(spec.seed)
+    ctrl = make_controller(spec, plant, obs)
+    cycle = 0
+    while ctrl.q_n == 0 and cycle < 20:
+        cycle += 1
+        seen = obs
+        if cycle == 5:
+            nan = np.full_like(obs.target_features, np.nan)
+            seen = dataclasses.replace(obs, target_features=nan)
+        obs, _ = plant.apply(ctrl.step(seen).u)
+    assert ctrl.q_n == 1 and len(rows) == 2
+    # responses end at cycles 2, 3, 4 | 7, 8, ...: cycles 5 (lost) and 6 (no previous frame)
+    # give none, and the 3rd and 4th responses share no frame
+    assert rows[1].tolist() == [True, True, False] + [True] * 6
