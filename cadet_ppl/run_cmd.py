@@ -29,6 +29,34 @@ def build_parser() -> argparse.ArgumentParser:
         help="true transmission mode of the simulated scene (default: coupled)",
     )
     ap.add_argument("--seed", type=int, default=0, help="trial seed (default 0)")
+    events = ap.add_argument_group(
+        "scene events (sim2d; times from the trial's start, s)",
+        "e.g. a transient block: --mode coupled --obstacle-at 1.2 --release-at 4",
+    )
+    events.add_argument(
+        "--obstacle-at",
+        type=float,
+        default=None,
+        metavar="S",
+        help="an obstacle appears ahead of the target (coupled trials)",
+    )
+    events.add_argument(
+        "--release-at", type=float, default=None, metavar="S", help="the obstacle is removed"
+    )
+    events.add_argument(
+        "--adhesion-failure-at",
+        type=float,
+        default=None,
+        metavar="S",
+        help="every adhesion spring breaks (Coupled → Decoupled)",
+    )
+    events.add_argument(
+        "--adhesion-density",
+        type=float,
+        default=None,
+        metavar="F",
+        help="fraction of the scene's adhesion springs kept, in [0, 1]",
+    )
     ap.add_argument(
         "--policy",
         default=None,
@@ -69,6 +97,44 @@ def make_config(args: argparse.Namespace) -> CadetConfig:
     return cfg
 
 
+EVENT_FLAGS = {
+    "obstacle_at": "obstacle_appear_time_s",
+    "release_at": "obstacle_release_time_s",
+    "adhesion_failure_at": "adhesion_failure_time_s",
+    "adhesion_density": "adhesion_density",
+}
+
+
+def scene_events(args: argparse.Namespace) -> dict[str, float]:
+    """The sim2d scenario overrides the event flags ask for.
+
+    The scenario validates each value (names the field); here only the order:
+    a release must come after the obstacle appears.
+    """
+    events = {
+        key: float(getattr(args, flag))
+        for flag, key in EVENT_FLAGS.items()
+        if getattr(args, flag, None) is not None
+    }
+    appear = events.get("obstacle_appear_time_s")
+    release = events.get("obstacle_release_time_s")
+    if appear is not None and release is not None and not release > appear:
+        raise ValueError(
+            f"--release-at: expected a time after --obstacle-at ({appear:g} s), got {release:g}"
+        )
+    return events
+
+
+def _describe_events(events: dict[str, float]) -> str:
+    names = {
+        "obstacle_appear_time_s": "obstacle at {:g} s",
+        "obstacle_release_time_s": "released at {:g} s",
+        "adhesion_failure_time_s": "adhesion failure at {:g} s",
+        "adhesion_density": "adhesion density {:g}",
+    }
+    return ", ".join(names[k].format(v) for k, v in events.items())
+
+
 def _line(row: dict[str, Any]) -> str:
     b = row["belief"]
     kind = ("probe", "task", "hold")[int(row["kind"])]
@@ -92,14 +158,18 @@ def main(argv: list[str]) -> int:
     from cadet_ppl.experiments.trial import TrialSpec, make_plant, run_trial
 
     cfg = make_config(args)
+    events = scene_events(args)
     spec = TrialSpec(
         scenario=args.scenario,
         mode=args.mode,
         seed=args.seed,
         config=cfg,
         max_cycles=args.max_cycles,
-        early_stop=True,
+        # with scene events the trial runs on (to settlement or the cycle limit):
+        # a controller gone quiet against an obstacle is still running at its release
+        early_stop=not events,
         record_scene=bool(args.out or args.view),
+        scenario_overrides=events,
     )
     plant = make_plant(spec)  # validates the scenario before anything is written
     if not args.view:
@@ -173,7 +243,7 @@ def _respec(spec: Any, sel: dict[str, Any]) -> Any:
 
 
 def _finish(args: argparse.Namespace, summary: dict[str, Any], rec: Any, plant: Any) -> int:
-    print_summary(summary)
+    print_summary(summary, scene_events(args))
     if args.out:
         write_trial_dir(Path(args.out), summary, rec, plant)
         print(f"wrote {args.out}/summary.json and {args.out}/cycles.npz")
@@ -194,12 +264,19 @@ def write_trial_dir(out: Path, summary: dict[str, Any], rec: Any, plant: Any) ->
             f.replace(out / f.name)
 
 
-def print_summary(s: dict[str, Any]) -> None:
-    ok = "correct" if s["identified_mode"] == s["true_mode"] else "WRONG"
+def print_summary(s: dict[str, Any], events: dict[str, float] | None = None) -> None:
+    """The end-of-trial lines; with scene ``events`` the mode changes during the
+    trial, so the final MAP mode is printed instead of a verdict on one mode."""
     print("-" * 72)
     print(f"scenario {s['scenario']}  seed {s['seed']}  policy {s['policy']}")
+    if events:
+        print(f"scene events: {_describe_events(events)}")
+        verdict = f"true mode {s['true_mode']} at the start  final MAP {s['final_map_mode']}"
+    else:
+        ok = "correct" if s["identified_mode"] == s["true_mode"] else "WRONG"
+        verdict = f"true mode {s['true_mode']}  identified {s['identified_mode']} ({ok})"
     print(
-        f"true mode {s['true_mode']}  identified {s['identified_mode']} ({ok})  "
+        f"{verdict}  "
         f"probes {s['probes']} (+{s['config']['n_initial_probes']} initial"
         + (f", +{s['excitation_probes']} excitation" if s.get("excitation_probes") else "")
         + ")"

@@ -45,3 +45,21 @@ def test_run_bad_input(tmp_path, capsys):
     assert main(["run", "--config", str(bad), "--out", str(out)]) == 2
     assert "lambda_b" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_run_scene_events(tmp_path, capsys):
+    """A transient block from the command line: the trial runs on past the release."""
+    out = tmp_path / "tb"
+    argv = ["run", "--seed", "11001", "--planner", "osqp", "--quiet", "--out", str(out)]
+    assert main(argv + ["--obstacle-at", "1.2", "--release-at", "4"]) == 0
+    text = capsys.readouterr().out
+    assert "scene events: obstacle at 1.2 s, released at 4 s" in text
+    log = load_trial(out)
+    assert log.summary["sim_time_s"] > 4.0 and log.summary["release_resets"] == 1
+    assert log.summary["success"]
+    bad = tmp_path / "bad"
+    assert main(["run", "--obstacle-at", "1.2", "--release-at", "0.5", "--out", str(bad)]) == 2
+    assert "--release-at" in capsys.readouterr().err
+    assert main(["run", "--adhesion-density", "2", "--out", str(bad)]) == 2
+    assert "adhesion_density" in capsys.readouterr().err
+    assert not bad.exists()
