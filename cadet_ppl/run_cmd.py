@@ -6,6 +6,7 @@ import argparse
 import os
 import sys
 import tempfile
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -125,6 +126,11 @@ def scene_events(args: argparse.Namespace) -> dict[str, float]:
     return events
 
 
+def current_first(current: str, choices: Sequence[str]) -> tuple[str, ...]:
+    """``choices`` with ``current`` first (added if missing: a scenario file, say)."""
+    return (current, *(c for c in choices if c != current))
+
+
 def _describe_events(events: dict[str, float]) -> str:
     names = {
         "obstacle_appear_time_s": "obstacle at {:g} s",
@@ -178,8 +184,14 @@ def main(argv: list[str]) -> int:
     from viz import LiveViewer
 
     requested: dict[str, Any] = {}
+    # the panel's dropdowns open on their first entry, and Restart reads them:
+    # list this trial's own scenario, mode and policy first
     viewer = LiveViewer(
-        host=args.host, port=args.port, scenarios=("pancreas", "mesentery"), policies=POLICIES
+        host=args.host,
+        port=args.port,
+        scenarios=current_first(spec.scenario, ("pancreas", "pancreas_hard", "mesentery")),
+        modes=current_first(spec.mode, MODE_CHOICES),
+        policies=current_first(cfg.policy, POLICIES),
     )
     viewer.on_restart(requested.update)
     try:

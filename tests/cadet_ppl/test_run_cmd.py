@@ -63,3 +63,16 @@ def test_run_scene_events(tmp_path, capsys):
     assert main(["run", "--adhesion-density", "2", "--out", str(bad)]) == 2
     assert "adhesion_density" in capsys.readouterr().err
     assert not bad.exists()
+
+
+def test_viewer_choices_open_on_this_trial():
+    """The live panel's dropdowns open on their first entry and Restart reads them."""
+    from cadet_ppl.run_cmd import current_first
+
+    assert current_first("pancreas_hard", ("pancreas", "pancreas_hard", "mesentery")) == (
+        "pancreas_hard",
+        "pancreas",
+        "mesentery",
+    )
+    assert current_first("my.toml", ("pancreas",)) == ("my.toml", "pancreas")
+    assert current_first("pancreas", ("pancreas", "mesentery")) == ("pancreas", "mesentery")
