@@ -157,8 +157,8 @@ class CadetConfig:
     release_motion_mm: float = 1.8
     """Release test (mm; 0 is off, Algorithm 1). While the belief is confident
     (H(b) ≤ H_th) and its MAP mode is Decoupled or Blocked (the modes in which
-    the target does not follow the proxy: their target factor is Δp ~ N(0, R)
-    whatever the action) and the trial has not settled, a response to a still
+    the target does not follow the proxy: their target factor, eqs. L=0 and
+    L=2, is Δp ~ N(0, R) whatever the action) and the trial has not settled, a response to a still
     robot (‖u‖ ≤ ε_u) whose mean target-feature displacement exceeds this
     reopens the mode belief to b_0. A target that moves while the robot stands
     still and the belief says nothing moves it has been released (or has

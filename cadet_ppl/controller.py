@@ -356,7 +356,8 @@ class CadetController:
         (MAP), the trial has not settled, the robot stood still (‖u‖ ≤ ε_u),
         and the target still moved by more than ``release_motion_mm`` (mean
         feature displacement, the numerator of α_t). In both modes nothing the
-        robot does moves the target, and here the robot did nothing: the mode
+        robot does moves the target (eqs. L=0, L=2: Δp ~ N(0, R) whatever u),
+        and here the robot did nothing: the mode
         the belief holds no longer explains the target (an obstacle released).
         Inside ε_p too: a target that sprang back near p_d is re-identified and
         the MPC finishes the task.

@@ -99,11 +99,12 @@ def make_config(args: argparse.Namespace) -> CadetConfig:
 
 
 EVENT_FLAGS = {
-    "obstacle_at": "obstacle_appear_time_s",
-    "release_at": "obstacle_release_time_s",
-    "adhesion_failure_at": "adhesion_failure_time_s",
-    "adhesion_density": "adhesion_density",
+    "obstacle_at": ("obstacle_appear_time_s", "obstacle at {:g} s"),
+    "release_at": ("obstacle_release_time_s", "released at {:g} s"),
+    "adhesion_failure_at": ("adhesion_failure_time_s", "adhesion failure at {:g} s"),
+    "adhesion_density": ("adhesion_density", "adhesion density {:g}"),
 }
+"""Event flag → (the sim2d scenario override it sets, how the summary names it)."""
 
 
 def scene_events(args: argparse.Namespace) -> dict[str, float]:
@@ -114,7 +115,7 @@ def scene_events(args: argparse.Namespace) -> dict[str, float]:
     """
     events = {
         key: float(getattr(args, flag))
-        for flag, key in EVENT_FLAGS.items()
+        for flag, (key, _) in EVENT_FLAGS.items()
         if getattr(args, flag, None) is not None
     }
     appear = events.get("obstacle_appear_time_s")
@@ -132,12 +133,7 @@ def current_first(current: str, choices: Sequence[str]) -> tuple[str, ...]:
 
 
 def _describe_events(events: dict[str, float]) -> str:
-    names = {
-        "obstacle_appear_time_s": "obstacle at {:g} s",
-        "obstacle_release_time_s": "released at {:g} s",
-        "adhesion_failure_time_s": "adhesion failure at {:g} s",
-        "adhesion_density": "adhesion density {:g}",
-    }
+    names = dict(EVENT_FLAGS.values())
     return ", ".join(names[k].format(v) for k, v in events.items())
 
 
@@ -180,7 +176,7 @@ def main(argv: list[str]) -> int:
     plant = make_plant(spec)  # validates the scenario before anything is written
     if not args.view:
         summary, rec = run_trial(spec, plant=plant, on_cycle=_printer(args, None, {}))
-        return _finish(args, summary, rec, plant)
+        return _finish(args, summary, rec, plant, events)
     from viz import LiveViewer
 
     requested: dict[str, Any] = {}
@@ -200,7 +196,7 @@ def main(argv: list[str]) -> int:
                 summary, rec = run_trial(
                     spec, plant=plant, on_cycle=_printer(args, viewer, requested)
                 )
-                _finish(args, summary, rec, plant)
+                _finish(args, summary, rec, plant, events)
                 print(
                     f"viewer open at {viewer.url} — Restart in the page, Ctrl-C to quit", flush=True
                 )
@@ -254,8 +250,14 @@ def _respec(spec: Any, sel: dict[str, Any]) -> Any:
     )
 
 
-def _finish(args: argparse.Namespace, summary: dict[str, Any], rec: Any, plant: Any) -> int:
-    print_summary(summary, scene_events(args))
+def _finish(
+    args: argparse.Namespace,
+    summary: dict[str, Any],
+    rec: Any,
+    plant: Any,
+    events: dict[str, float],
+) -> int:
+    print_summary(summary, events)
     if args.out:
         write_trial_dir(Path(args.out), summary, rec, plant)
         print(f"wrote {args.out}/summary.json and {args.out}/cycles.npz")
