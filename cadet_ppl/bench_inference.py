@@ -23,7 +23,7 @@ import os
 import numpy as np
 
 from cadet_ppl.belief import ModeBelief
-from cadet_ppl.benchmarking import print_table, result, time_calls, write_json
+from cadet_ppl.benchmarking import check_json_path, print_table, result, time_calls, write_json
 from cadet_ppl.likelihood import CompiledLikelihood
 from cadet_ppl.proxy_response import ProxyResponse
 
@@ -84,6 +84,7 @@ def main(argv: list[str]) -> int:
     args = parser.parse_args(argv)
     if args.samples < 10:
         raise ValueError(f"--samples={args.samples}: expected an integer >= 10")
+    check_json_path(args.json)
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     import torch
 

@@ -56,6 +56,21 @@ def print_table(rows: Iterable[dict]) -> None:
         )
 
 
+def check_json_path(path: str | Path | None) -> None:
+    """``ValueError`` naming ``--json`` unless ``path`` (if given) can be written;
+    call it before benchmarking."""
+    if path is not None:
+        from cadet_ppl.experiments.report import check_out_path
+
+        check_out_path("--json", path, directory=False)
+
+
+def check_samples(samples: int, lo: int = 1) -> None:
+    """``ValueError`` naming ``--samples`` unless it is an integer >= ``lo``."""
+    if samples < lo:
+        raise ValueError(f"--samples={samples}: expected an integer >= {lo}")
+
+
 def write_json(rows: Iterable[dict], path: str | Path | None, **top: Any) -> None:
     """Write ``{"results": rows, **top}`` to ``path`` atomically (no half-written file)."""
     if path is None:
@@ -63,5 +78,8 @@ def write_json(rows: Iterable[dict], path: str | Path | None, **top: Any) -> Non
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps({"results": list(rows), **top}, indent=2))
-    tmp.replace(path)
+    try:
+        tmp.write_text(json.dumps({"results": list(rows), **top}, indent=2))
+        tmp.replace(path)
+    finally:
+        tmp.unlink(missing_ok=True)

@@ -471,6 +471,10 @@ def main(argv: list[str] | None = None) -> int:
         raise ValueError("--use nuts needs --nuts N with N >= 1")
     if args.steps < 1:
         raise ValueError(f"--steps={args.steps}: expected an integer >= 1")
+    if args.out:
+        from cadet_ppl.experiments.report import check_out_path
+
+        check_out_path("--out", args.out, directory=False)
     trials = load_trials(args.trials, n_initial=args.n_initial)
     results = [
         calibrate_svi(

@@ -12,6 +12,7 @@ from typing import Any
 
 from cadet_ppl.config import POLICIES, CadetConfig, load_config
 from sim2d.scenario import scenario_names
+from viz.cli import port_number
 
 MODE_CHOICES = ("decoupled", "coupled", "blocked")
 
@@ -29,7 +30,7 @@ def build_parser() -> argparse.ArgumentParser:
         choices=MODE_CHOICES,
         help="true transmission mode of the simulated scene (default: coupled)",
     )
-    ap.add_argument("--seed", type=int, default=0, help="trial seed (default 0)")
+    ap.add_argument("--seed", type=int, default=0, help="trial seed, >= 0 (default 0)")
     events = ap.add_argument_group(
         "scene events (sim2d; times from the trial's start, s)",
         "e.g. a transient block: --mode coupled --obstacle-at 1.2 --release-at 4",
@@ -67,11 +68,21 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--config", default=None, help="controller TOML ([controller] table)")
     ap.add_argument("--lambda-b", type=float, default=None, help="λ_b (default 0.4)")
     ap.add_argument("--planner", default=None, choices=("ipopt", "osqp", "codegen"))
-    ap.add_argument("--max-cycles", type=int, default=None)
+    ap.add_argument(
+        "--max-cycles",
+        type=int,
+        default=None,
+        help="control-cycle limit, >= 1 (default: the config's, 400)",
+    )
     ap.add_argument("--out", default=None, help="write summary.json + cycles.npz here")
     ap.add_argument("--view", action="store_true", help="serve the trial live in a browser")
     ap.add_argument("--host", default="127.0.0.1", help="viewer bind address")
-    ap.add_argument("--port", type=int, default=8080, help="viewer port (free one if taken)")
+    ap.add_argument(
+        "--port",
+        type=port_number,
+        default=8080,
+        help="viewer port, 0-65535 (0: any; the next free one if taken)",
+    )
     ap.add_argument(
         "--linger",
         type=float,
@@ -80,6 +91,17 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ap.add_argument("--quiet", action="store_true", help="no per-cycle line")
     return ap
+
+
+def check_args(args: argparse.Namespace) -> None:
+    """ValueError naming the flag for an impossible value, before any trial runs."""
+    from cadet_ppl.experiments.manipulation import check_int
+    from cadet_ppl.experiments.report import check_out_path
+
+    check_int("--seed", args.seed, 0)
+    check_int("--max-cycles", args.max_cycles, 1)
+    if args.out:
+        check_out_path("--out", args.out)
 
 
 def make_config(args: argparse.Namespace) -> CadetConfig:
@@ -157,6 +179,7 @@ def main(argv: list[str]) -> int:
 
     torch.set_num_threads(1)
     args = build_parser().parse_args(argv)
+    check_args(args)
     from cadet_ppl.experiments.trial import TrialSpec, make_plant, run_trial
 
     cfg = make_config(args)

@@ -17,7 +17,14 @@ from pathlib import Path
 
 import numpy as np
 
-from cadet_ppl.benchmarking import print_table, result, time_calls, write_json
+from cadet_ppl.benchmarking import (
+    check_json_path,
+    check_samples,
+    print_table,
+    result,
+    time_calls,
+    write_json,
+)
 from ocp.c_program import compile_program, run_program, write_main
 from ocp.fallback import make_planner
 from ocp.instances import problem_set
@@ -55,10 +62,20 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of ``cadet bench mpc``."""
     parser = argparse.ArgumentParser(prog="cadet bench mpc", description=__doc__.splitlines()[0])
     parser.add_argument("--json", type=Path, default=None, help="write results to PATH")
-    parser.add_argument("--samples", type=int, default=500, help="timed calls per row")
-    parser.add_argument("--quick", action="store_true", help="small size only, few samples")
+    parser.add_argument(
+        "--samples",
+        type=int,
+        default=None,
+        help="timed calls per row, >= 1 (default 500; 50 with --quick; an explicit "
+        "--samples wins over --quick's)",
+    )
+    parser.add_argument(
+        "--quick", action="store_true", help="small size only, 50 samples unless --samples"
+    )
     args = parser.parse_args(argv)
-    samples = 50 if args.quick else args.samples
+    samples = args.samples if args.samples is not None else 50 if args.quick else 500
+    check_samples(samples)
+    check_json_path(args.json)
     rows = []
     for n_p, m, T in SIZES[:1] if args.quick else SIZES:
         params = {"n_p": n_p, "m": m, "T": T}

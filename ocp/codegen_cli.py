@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from cadet_ppl.experiments.report import check_out_path
 from ocp.c_program import compile_program, demo_problem, write_main
 from ocp.casadi_model import input_layout
 from ocp.codegen import CFLAGS, FUNCTION_NAME, build_function, compile_library, generate_c
@@ -93,6 +94,7 @@ def main(argv: list[str] | None = None) -> int:
             parser.error(f"--{name.replace('_', '-')} must be >= 1")
     if args.n_g < 0:
         parser.error("--n-g must be >= 0")
+    check_out_path("--out", args.out)  # ValueError: exit 2 from `cadet codegen`
     out = write_bundle(args.out, args.n_p, args.m, args.horizon, args.n_g)
     print(f"wrote {out}: {FUNCTION_NAME}.c/.h, lib{FUNCTION_NAME}.so, README.md, main.c, mpc_demo")
     return 0

@@ -17,7 +17,7 @@ import os
 
 import numpy as np
 
-from cadet_ppl.benchmarking import print_table, result, time_calls, write_json
+from cadet_ppl.benchmarking import check_json_path, print_table, result, time_calls, write_json
 from sim2d.env import make_env
 
 STILL = {
@@ -101,6 +101,7 @@ def main(argv: list[str]) -> int:
     args = ap.parse_args(argv)
     if args.samples < 1:
         raise ValueError("--samples: must be >= 1")
+    check_json_path(args.json)
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     rows = [bench_control_step(args.scenario, m, args.samples) for m in args.modes.split(",")]
     print_table(rows)

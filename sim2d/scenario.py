@@ -30,10 +30,31 @@ SCENARIO_DIR = Path(__file__).parent / "scenarios"
 
 
 def _check_range(name: str, r: Range, lo: float = -math.inf, hi: float = math.inf) -> None:
-    if len(r) != 2 or r[0] > r[1]:
-        raise ValueError(f"{name}: expected a range [lo, hi] with lo <= hi, got {list(r)}")
+    if len(r) != 2 or not all(math.isfinite(v) for v in r) or r[0] > r[1]:
+        raise ValueError(
+            f"{name}: expected a range [lo, hi] of finite numbers with lo <= hi, got {list(r)}"
+        )
     if r[0] < lo or r[1] > hi:
         raise ValueError(f"{name}: range {list(r)} outside [{lo}, {hi}]")
+
+
+def _non_finite(value: Any) -> bool:
+    if isinstance(value, tuple | list):
+        return any(_non_finite(v) for v in value)
+    return isinstance(value, float) and not math.isfinite(value)
+
+
+def _check_finite(obj: Any, prefix: str) -> None:
+    """ValueError naming the first field of ``obj`` (a config dataclass, nested
+    ones included) holding a NaN or ±inf; ``events`` (inf = never) checks its own."""
+    for f in dataclasses.fields(obj):
+        value, name = getattr(obj, f.name), prefix + f.name
+        if isinstance(value, EventConfig):
+            continue
+        if dataclasses.is_dataclass(value):
+            _check_finite(value, name + ".")
+        elif _non_finite(value):
+            raise ValueError(f"{name}: expected finite numbers, got {_to_plain(value)}")
 
 
 def _positive(name: str, value: float, allow_zero: bool = False) -> None:
@@ -362,6 +383,7 @@ class Scenario:
     """Time stepping."""
 
     def __post_init__(self) -> None:
+        _check_finite(self, "")
         for a, b in self.adhesion.pairs:
             self.proxy.check_node("adhesion.pairs", a)
             self.target.check_node("adhesion.pairs", b)

@@ -1,6 +1,8 @@
 import subprocess
 import sys
 
+import pytest
+
 from cadet_ppl.cli import main
 
 
@@ -18,3 +20,139 @@ def test_help_does_not_import_torch():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip().endswith("False")
+
+
+# ------------------------------------------------ bad input: exit 2, the flag named
+
+
+@pytest.mark.parametrize(
+    "argv, needle",
+    [
+        (["run", "--max-cycles", "0"], "--max-cycles"),
+        (["run", "--max-cycles", "-5"], "--max-cycles"),
+        (["run", "--seed", "-1"], "--seed"),
+        (["run", "--adhesion-density", "nan"], "adhesion_density"),
+        (["eval", "modes", "--max-cycles", "0"], "--max-cycles"),
+        (["eval", "modes", "--max-cycles", "-5"], "--max-cycles"),
+        (["eval", "modes", "--seed-offset", "-5"], "--seed-offset"),
+        (["dvrk", "run", "--config", "nope.toml", "--seed", "-1"], "--seed"),
+        (["dvrk", "fake", "--seed", "-1"], "--seed"),
+        (["bench", "mpc", "--samples", "0"], "--samples"),
+        (["bench", "mpc", "--quick", "--samples", "-2"], "--samples"),
+    ],
+)
+def test_bad_values_exit_2_naming_the_flag(tmp_path, capsys, argv, needle):
+    out = tmp_path / "out"
+    extra = ["--out", str(out)] if argv[0] in ("run", "eval") else []
+    assert main(argv + extra) == 2
+    assert needle in capsys.readouterr().err
+    assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["run", "--out", "{f}"],
+        ["run", "--out", "{f}/trial"],
+        ["eval", "modes", "--out", "{f}"],
+        ["codegen", "--out", "{f}"],
+        ["calibrate", "{d}", "--out", "{f}/x.toml"],
+        ["bench", "mpc", "--quick", "--json", "{d}"],
+        ["bench", "sim", "--json", "{d}"],
+    ],
+)
+def test_unwritable_out_is_refused_before_any_work(tmp_path, capsys, argv):
+    f, d = tmp_path / "afile", tmp_path / "adir"
+    f.write_text("keep")
+    d.mkdir()
+    flag = "--json" if "--json" in argv else "--out"
+    assert main([a.format(f=f, d=d) for a in argv]) == 2
+    assert flag in capsys.readouterr().err
+    assert f.read_text() == "keep" and list(d.iterdir()) == []
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["adir", "afile"]  # no .tmp left
+
+
+def test_check_out_path(tmp_path):
+    from cadet_ppl.experiments.report import check_out_path
+
+    (tmp_path / "f").write_text("")
+    check_out_path("--out", tmp_path)  # an existing directory: suites resume from it
+    check_out_path("--out", tmp_path / "new" / "deeper")
+    check_out_path("--json", tmp_path / "new" / "r.json", directory=False)
+    for path, directory in ((tmp_path / "f", True), (tmp_path / "f" / "x", True)):
+        with pytest.raises(ValueError, match="--out"):
+            check_out_path("--out", path, directory=directory)
+    with pytest.raises(ValueError, match="--json"):
+        check_out_path("--json", tmp_path, directory=False)
+
+
+def test_failed_json_write_leaves_no_tmp(tmp_path):
+    from cadet_ppl.benchmarking import write_json
+
+    (tmp_path / "r.json").mkdir()
+    with pytest.raises(OSError):
+        write_json([], tmp_path / "r.json")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["r.json"]
+
+
+@pytest.mark.parametrize(
+    "argv, needle",
+    [
+        (["view", "{d}", "--port", "70000"], "--port"),
+        (["view", "{d}", "--port", "-1"], "--port"),
+        (["view", "{d}", "--speed", "-1"], "--speed"),
+        (["view", "{d}", "--speed", "0"], "--speed"),
+        (["view", "{d}", "--duration", "-1"], "--duration"),
+        (["view", "{d}", "--duration", "nan"], "--duration"),
+        (["run", "--view", "--port", "-5"], "--port"),
+        (["run", "--view", "--port", "70000"], "--port"),
+    ],
+)
+def test_view_flags_are_checked_when_parsed(tmp_path, capsys, argv, needle):
+    with pytest.raises(SystemExit) as exc:
+        main([a.format(d=tmp_path) for a in argv])
+    assert exc.value.code == 2
+    assert f"argument {needle}" in capsys.readouterr().err
+
+
+def test_bench_mpc_explicit_samples_win_over_quick(monkeypatch, capsys):
+    import ocp.bench as bench
+
+    seen = []
+
+    def fake_time(fn, samples, warmup):
+        seen.append(samples)
+        return {"p50_us": 1.0, "p99_us": 1.0, "samples": samples}
+
+    monkeypatch.setattr(bench, "make_planner", lambda *a, **k: None)
+    monkeypatch.setattr(bench, "time_calls", fake_time)
+    monkeypatch.setattr(bench, "_c_timing", lambda p, pr, T, samples: fake_time(None, samples, 0))
+    assert main(["bench", "mpc", "--quick", "--samples", "7"]) == 0
+    assert set(seen) == {7}
+    seen.clear()
+    assert main(["bench", "mpc", "--quick"]) == 0
+    assert set(seen) == {50}
+
+
+def test_dvrk_config_type_errors_exit_2(tmp_path, capsys):
+    for line, field in (
+        ('[fake]\nenabled = true\nloss = "0.1"', "FakeConfig.loss"),
+        ('[fake]\nenabled = true\nseed = "x"', "FakeConfig.seed"),
+        ("[streamer]\nclient_host = 5", "StreamerConfig.client_host"),
+    ):
+        cfg = tmp_path / "dvrk.toml"
+        cfg.write_text(line + "\n")
+        assert main(["dvrk", "run", "--config", str(cfg)]) == 2
+        err = capsys.readouterr().err
+        assert field in err and f"[{line[1:].split(']')[0]}]" in err
+
+
+def test_run_refuses_a_scenario_file_with_nan(tmp_path, capsys):
+    from sim2d.scenario import SCENARIO_DIR
+
+    text = (SCENARIO_DIR / "pancreas.toml").read_text()
+    assert "origin_mm = [0.0, 0.0]" in text
+    path, out = tmp_path / "s.toml", tmp_path / "out"
+    path.write_text(text.replace("origin_mm = [0.0, 0.0]", "origin_mm = [nan, 0.0]"))
+    assert main(["run", "--scenario", str(path), "--out", str(out)]) == 2
+    assert "origin_mm" in capsys.readouterr().err and not out.exists()

@@ -13,8 +13,44 @@ or not a trial directory.
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
+
+
+def port_number(text: str) -> int:
+    """argparse type of ``--port``: an integer in [0, 65535] (0: any free port)."""
+    try:
+        port = int(text)
+    except ValueError:
+        port = -1
+    if not 0 <= port <= 65535:
+        raise argparse.ArgumentTypeError(
+            f"expected an integer port in [0, 65535] (0: any free port), got {text!r}"
+        )
+    return port
+
+
+def _number(text: str, *, zero_ok: bool) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not math.isfinite(value) or value < 0 or (value == 0 and not zero_ok):
+        raise argparse.ArgumentTypeError(
+            f"expected a finite number {'>= 0' if zero_ok else '> 0'}, got {text!r}"
+        )
+    return value
+
+
+def seconds(text: str) -> float:
+    """argparse type of a duration: a finite number >= 0 (0: stop right after starting)."""
+    return _number(text, zero_ok=True)
+
+
+def positive(text: str) -> float:
+    """argparse type of a rate or factor: a finite number > 0."""
+    return _number(text, zero_ok=False)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -27,18 +63,19 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--port",
-        type=int,
+        type=port_number,
         default=8080,
-        help="preferred port; the next free one is used if taken (default 8080)",
+        help="preferred port, 0-65535 (0: any free one); the next free one is used if taken "
+        "(default 8080)",
     )
     p.add_argument(
         "--duration",
-        type=float,
+        type=seconds,
         default=None,
-        help="serve for this many seconds, then exit (default: until Ctrl-C)",
+        help="serve for this many seconds (>= 0), then exit (default: until Ctrl-C)",
     )
     p.add_argument("--no-autoplay", action="store_true", help="start paused at cycle 0")
-    p.add_argument("--speed", type=float, default=1.0, help="playback speed (x real time)")
+    p.add_argument("--speed", type=positive, default=1.0, help="playback speed (x real time, > 0)")
     return p
 
 

@@ -56,6 +56,8 @@ def fake_main(argv: list[str]) -> int:
     ap.add_argument("--ready", action="store_true", help="start ENABLED and homed")
     ap.add_argument("--duration", type=float, default=0.0, help="stop after S s (0: never)")
     args = ap.parse_args(argv)
+    if args.seed < 0:
+        raise ValueError(f"--seed={args.seed}: expected an integer >= 0")
     network = NetworkConditions(args.latency_s, args.loss, args.reorder)
     with FakeSocketStreamer(
         args.arm,
@@ -138,9 +140,11 @@ def run_main(argv: list[str]) -> int:
     ap.add_argument("--config", type=Path, required=True, help="dvrk.toml")
     ap.add_argument("--controller", choices=("cadet", "proportional", "hold"), default="cadet")
     ap.add_argument("--cycles", type=int, default=400, help="maximum control cycles")
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seed", type=int, default=0, help="trial seed, >= 0 (default 0)")
     ap.add_argument("--print-every", type=int, default=10)
     args = ap.parse_args(argv)
+    if args.seed < 0:
+        raise ValueError(f"--seed={args.seed}: expected an integer >= 0")
     config, controller_table = _load(args.config)
     with open_dvrk_session(config) as session:
         plant = session.plant

@@ -71,6 +71,23 @@ def _port(obj: Any, name: str) -> None:
         raise _bad(type(obj).__name__, name, v, "an integer port in [0, 65535]")
 
 
+def _number(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _str(obj: Any, *names: str) -> None:
+    for name in names:
+        v = getattr(obj, name)
+        if not isinstance(v, str):
+            raise _bad(type(obj).__name__, name, v, "a string")
+
+
+def _int(obj: Any, name: str, lo: int) -> None:
+    v = getattr(obj, name)
+    if isinstance(v, bool) or not isinstance(v, int) or v < lo:
+        raise _bad(type(obj).__name__, name, v, f"an integer >= {lo}")
+
+
 def _vec(obj: Any, name: str, n: int) -> None:
     v = getattr(obj, name)
     ok = (
@@ -100,6 +117,7 @@ class StreamerConfig:
     """Streamer rate (1 / its ``Period``): how often read-commands arrive and servo_cp is sent."""
 
     def __post_init__(self) -> None:
+        _str(self, "client_host", "streamer_host")
         _port(self, "client_port")
         _port(self, "streamer_port")
         _positive(self, "rate_hz")
@@ -148,7 +166,10 @@ class HandEyeConfig:
     """4×4 transform T_base←camera (translation in m); rows. Its rotation must be orthonormal."""
 
     def __post_init__(self) -> None:
-        t = np.asarray(self.base_from_camera, dtype=float)
+        try:
+            t = np.asarray(self.base_from_camera, dtype=float)
+        except (TypeError, ValueError):
+            t = np.full((0, 0), np.nan)
         if t.shape != (4, 4) or not np.all(np.isfinite(t)):
             raise _bad(
                 "HandEyeConfig", "base_from_camera", self.base_from_camera, "a finite 4x4 matrix"
@@ -197,6 +218,8 @@ class FeatureConfig:
     def __post_init__(self) -> None:
         if self.source not in FEATURE_SOURCES:
             raise _bad("FeatureConfig", "source", self.source, f"one of {FEATURE_SOURCES}")
+        _str(self, "scenario", "mode", "video")
+        _int(self, "seed", 0)
         if (
             isinstance(self.n_points, bool)
             or not isinstance(self.n_points, int)
@@ -228,12 +251,16 @@ class FakeConfig:
     """Seed of the injected network faults."""
 
     def __post_init__(self) -> None:
+        if not isinstance(self.enabled, bool):
+            raise _bad("FakeConfig", "enabled", self.enabled, "true or false")
         _positive(self, "lag_s")
-        if not 0.0 <= self.latency_s < 1.0:
+        if not (_number(self.latency_s) and 0.0 <= self.latency_s < 1.0):
             raise _bad("FakeConfig", "latency_s", self.latency_s, "a number in [0, 1) s")
         for name in ("loss", "reorder"):
-            if not 0.0 <= getattr(self, name) < 1.0:
-                raise _bad("FakeConfig", name, getattr(self, name), "a probability in [0, 1)")
+            v = getattr(self, name)
+            if not (_number(v) and 0.0 <= v < 1.0):
+                raise _bad("FakeConfig", name, v, "a probability (number) in [0, 1)")
+        _int(self, "seed", 0)
 
 
 @dataclass(frozen=True)
@@ -310,7 +337,10 @@ def _build(cls: type, data: Any, where: str) -> Any:
             kwargs[key] = _build(_SECTIONS[key], value, f"{where}[{key}]")
         else:
             kwargs[key] = _tuples(value)
-    return cls(**kwargs)
+    try:
+        return cls(**kwargs)
+    except ValueError as exc:  # name the table too: "dvrk.toml[fake]: FakeConfig.loss=..."
+        raise ValueError(f"{where}: {exc}") from None
 
 
 def dvrk_config_from_mapping(data: dict[str, Any], *, source: str = "dvrk config") -> DvrkConfig:

@@ -123,6 +123,7 @@ def check_args(args: argparse.Namespace) -> None:
         seed_offset=args.seed_offset,
         max_cycles=args.max_cycles,
         scenario=args.scenario,
+        out=args.out,
     )
     manipulation.check_suite_args(ns)
 

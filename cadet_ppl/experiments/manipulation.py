@@ -44,6 +44,7 @@ import numpy as np
 
 from cadet_ppl.config import CadetConfig, load_config
 from cadet_ppl.experiments.report import (
+    check_out_path,
     fmt_ms,
     fmt_pair,
     mean_sd,
@@ -109,16 +110,20 @@ def base_config(args: argparse.Namespace) -> CadetConfig:
     return cfg
 
 
+def check_int(flag: str, value: int | None, lo: int) -> None:
+    """ValueError naming ``flag`` unless ``value`` is None (its default) or >= ``lo``."""
+    if value is not None and value < lo:
+        raise ValueError(f"{flag}={value}: expected an integer >= {lo}")
+
+
 def check_suite_args(args: argparse.Namespace) -> None:
     """ValueError for impossible values, before any file is written."""
-    if args.trials < 1:
-        raise ValueError(f"--trials={args.trials}: expected an integer >= 1")
-    if args.workers < 1:
-        raise ValueError(f"--workers={args.workers}: expected an integer >= 1")
-    if args.seed_offset < 0:
-        raise ValueError(f"--seed-offset={args.seed_offset}: expected an integer >= 0")
-    if args.max_cycles is not None and args.max_cycles < 1:
-        raise ValueError(f"--max-cycles={args.max_cycles}: expected an integer >= 1")
+    check_int("--trials", args.trials, 1)
+    check_int("--workers", args.workers, 1)
+    check_int("--seed-offset", args.seed_offset, 0)
+    check_int("--max-cycles", args.max_cycles, 1)
+    if getattr(args, "out", None) is not None:
+        check_out_path("--out", args.out)  # an existing directory resumes
     import sim2d
 
     sim2d.load_scenario(args.scenario)

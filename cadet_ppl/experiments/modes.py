@@ -18,8 +18,9 @@ from typing import Any
 import numpy as np
 
 from cadet_ppl.config import POLICIES, CadetConfig
-from cadet_ppl.experiments.manipulation import base_config
+from cadet_ppl.experiments.manipulation import base_config, check_int
 from cadet_ppl.experiments.report import (
+    check_out_path,
     fmt_ms,
     fmt_pair,
     mean_sd,
@@ -160,8 +161,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace, base: CadetConfig | None = None) -> dict[str, Any]:
     """Run every (policy, λ_b) suite; write summaries, CSVs and report.md."""
-    if args.trials_per_mode < 1:
-        raise ValueError(f"--trials-per-mode={args.trials_per_mode}: expected an integer >= 1")
+    check_int("--trials-per-mode", args.trials_per_mode, 1)
+    check_int("--seed-offset", args.seed_offset, 0)
+    check_int("--max-cycles", args.max_cycles, 1)
+    check_int("--workers", args.workers, 1)
+    check_out_path("--out", args.out)  # an existing directory resumes
     for lb in args.lambda_b or ():
         if not 0 < lb < 1:
             raise ValueError(f"--lambda-b {lb}: expected a number in (0, 1)")

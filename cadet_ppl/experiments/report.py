@@ -6,6 +6,7 @@ import csv
 import io
 import json
 import math
+import os
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -62,11 +63,37 @@ def pct(x: float | None) -> str:
     return "–" if x is None else f"{100 * x:.1f} %"
 
 
+def check_out_path(flag: str, path: str | Path, *, directory: bool = True) -> Path:
+    """``path`` as a Path; ``ValueError`` naming ``flag`` unless it can be written.
+
+    Called before any work is done. A ``directory`` output may exist already
+    (suites resume from it) but must not be a file; a file output must not be a
+    directory. Either way the missing folders above it must be creatable: the
+    nearest existing one is a writable directory.
+    """
+    p = Path(path)
+    if directory and p.exists() and not p.is_dir():
+        raise ValueError(f"{flag} {str(p)!r}: expected a directory path, got an existing file")
+    if not directory and p.is_dir():
+        raise ValueError(f"{flag} {str(p)!r}: expected a file path, got an existing directory")
+    above = p.absolute().parent
+    while not above.exists():
+        above = above.parent
+    if not above.is_dir() or not os.access(above, os.W_OK | os.X_OK):
+        raise ValueError(
+            f"{flag} {str(p)!r}: cannot be created ({str(above)!r} is not a writable directory)"
+        )
+    return p
+
+
 def write_text_atomic(path: Path, text: str) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
+    try:
+        tmp.write_text(text)
+        tmp.replace(path)
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 def write_json_atomic(path: Path, data: Any) -> None:

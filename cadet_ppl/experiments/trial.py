@@ -14,6 +14,7 @@ nothing changes; ``early_stop=False`` runs to the limit.
 from __future__ import annotations
 
 import math
+import numbers
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -45,6 +46,11 @@ class TrialSpec:
     plant_wrapper: str = ""
     """Optional "module:function" applied as ``plant = fn(plant, spec)`` (e.g. the
     GP-contamination experiment's observation corruption); empty for none."""
+
+    def __post_init__(self) -> None:
+        m = self.max_cycles
+        if m is not None and (isinstance(m, bool) or not isinstance(m, numbers.Integral) or m < 1):
+            raise ValueError(f"TrialSpec.max_cycles={m!r}: expected an integer >= 1 or None")
 
     def key(self) -> str:
         """A file-name-safe identity: the same key means the same trial."""
@@ -146,7 +152,7 @@ def run_trial(
     obs, info = plant.reset_plant(spec.seed)
     ctrl = make_controller(spec, plant, obs)
     cfg = spec.config
-    limit = spec.max_cycles or cfg.max_cycles
+    limit = cfg.max_cycles if spec.max_cycles is None else spec.max_cycles
     rec = TrialRecorder()
     quiet = 0
     errors: list[float] = []

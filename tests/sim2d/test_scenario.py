@@ -101,6 +101,16 @@ def test_malformed_toml() -> None:
         ("features.proxy_nodes", ((9, 9),), "features.proxy_nodes"),
         ("events.adhesion_failure_time_s", -1.0, "events.adhesion_failure_time_s"),
         ("events.obstacle_release_time_s", float("nan"), "events.obstacle_release_time_s"),
+        # non-finite numbers, in ranges and in plain fields
+        ("features.noise_std_mm", (math.nan, math.nan), "features.noise_std_mm"),
+        ("desired.grasp_displacement_mm", (math.nan, 30.0), "desired.grasp_displacement_mm"),
+        ("randomization.adhesion_density", (math.nan, 1.0), "randomization.adhesion_density"),
+        ("obstacle.gap_mm", (9.0, math.inf), "obstacle.gap_mm"),
+        ("proxy.origin_mm", (math.nan, 0.0), "proxy.origin_mm"),
+        ("desired.direction_deg", math.nan, "desired.direction_deg"),
+        ("desired.direction_deg", math.inf, "desired.direction_deg"),
+        ("disturbance.direction_deg", -math.inf, "disturbance.direction_deg"),
+        ("obstacle.fixed_segment_mm", (0.0, 0.0, math.nan, 1.0), "obstacle.fixed_segment_mm"),
     ],
 )
 def test_non_physical_values_are_named(key: str, value, field: str) -> None:

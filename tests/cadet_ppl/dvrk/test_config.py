@@ -72,6 +72,16 @@ def test_load_example(tmp_path: Path) -> None:
         ({"fake": {"loss": 1.0}}, "FakeConfig.loss"),
         ({"action_dim": 4}, "DvrkConfig.action_dim"),
         ({"safety": []}, "expected a table"),
+        # wrong types name the table and the field
+        ({"fake": {"loss": "0.1"}}, r"\[fake\]: FakeConfig\.loss='0\.1': expected a probability"),
+        ({"fake": {"latency_s": "0"}}, r"\[fake\]: FakeConfig\.latency_s"),
+        ({"fake": {"seed": "x"}}, r"\[fake\]: FakeConfig\.seed='x': expected an integer"),
+        ({"fake": {"seed": -1}}, r"\[fake\]: FakeConfig\.seed"),
+        ({"fake": {"enabled": "yes"}}, r"\[fake\]: FakeConfig\.enabled"),
+        ({"streamer": {"client_host": 5}}, r"\[streamer\]: StreamerConfig\.client_host=5"),
+        ({"features": {"seed": 1.5}}, r"\[features\]: FeatureConfig\.seed"),
+        ({"features": {"scenario": 3}}, r"\[features\]: FeatureConfig\.scenario"),
+        ({"hand_eye": {"base_from_camera": [[1, 0], [0]]}}, "HandEyeConfig.base_from_camera"),
     ],
 )
 def test_bad_values_name_the_field(data: dict, match: str) -> None:

@@ -4,7 +4,15 @@ import math
 
 import pytest
 
-from cadet_ppl.experiments.trial import _still_converging
+from cadet_ppl.experiments.trial import TrialSpec, _still_converging
+
+
+@pytest.mark.parametrize("bad", [0, -5, 2.5, True])
+def test_spec_rejects_a_cycle_limit_below_one(bad):
+    with pytest.raises(ValueError, match="max_cycles"):
+        TrialSpec(max_cycles=bad)
+    assert TrialSpec(max_cycles=None).max_cycles is None  # None: config.max_cycles
+    assert TrialSpec(max_cycles=1).max_cycles == 1
 
 
 def test_creeping_error_is_not_quiescence():
