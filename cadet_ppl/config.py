@@ -1,16 +1,20 @@
 """Controller configuration: one frozen dataclass with the paper's defaults.
 
-Every field defaults to the value the paper uses in all of its experiments
-(§IV-B, §V-C, §VI-C, §VII). Departures from the paper are options whose
-defaults reproduce the paper's behaviour. Load from TOML with
+The paper's parameters (§IV-B, §V-C, §VI-C, §VII) default to the values it
+uses in all of its experiments. Departures from the paper are options; several
+default to the departure (each docstring says which, chosen on tuning seeds,
+and README lists them), and :meth:`CadetConfig.paper` switches every such
+field back to the paper's literal form. Load from TOML with
 :func:`load_config` (a ``[controller]`` table or a flat table).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import tomllib
+import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -187,6 +191,27 @@ class CadetConfig:
     the first cycle after a release 3.1–5.6 mm, 2.3–9.4 mm and 1.9–4.3 mm. No
     reopening in 30 persistent-block and 30 Decoupled trials run to the cycle
     limit (10 per scene)."""
+    probe_resets_settlement: bool = True
+    """A probe cycle (a mode, re-check or excitation probe) restarts the settlement
+    count n_s, so the N_s cycles of eq. (settlement_condition) are consecutive
+    control cycles with no probe among them. Departure (the default): Algorithm
+    1 changes n_s only on its MPC cycles (False), so there a probe between two
+    runs of quiet MPC cycles joins them."""
+    recheck_cycles: int = 0
+    """Re-check probes (cycles; 0 is off, Algorithm 1). Once the belief has been
+    confidently Coupled in this trial (H(b) ≤ H_th, MAP Coupled), while it is
+    confident in Decoupled, the target is outside ε_p and the trial has not
+    settled, a probe pair follows every ``recheck_cycles`` consecutive
+    still task cycles (‖u‖ ≤ ε_u): the policy's choice δu (as Algorithm 1
+    would make it with H(b) > H_th), then −δu, so the grasper comes back. A
+    transmission that was seen and then lost can come back (an obstacle
+    released, the target freed) without the target moving on its own: the
+    release test sees a target that springs back, this sees one that does not.
+    Not armed in a trial that never read Coupled, and not under a Blocked MAP:
+    there the proxy presses a stopped target and a probe loads the obstacle (on
+    pancreas tuning seeds, persistent block, every 20 cycles: peak contact
+    force 1.8× with pairs, 4.4× with single probes). Departure; off by
+    default."""
     horizon: int = 10
     """T: MPC prediction horizon (eq. qp)."""
     control_weight: float = 1.0
@@ -251,6 +276,8 @@ class CadetConfig:
         (``target_noise_source="config"``), a belief update on every cycle
         (``belief_min_action_mm=0``), no coupling-excitation probes
         (``excite_coupling=False``), no release test (``release_motion_mm=0``),
+        no re-check probes (``recheck_cycles=0``), n_s changed on MPC cycles only
+        (``probe_resets_settlement=False``),
         responses attributed to the commanded u_t,
         Broyden updates skipped only when ‖Δr‖ ≈ 0 (1e-3 mm), a first Jacobian
         estimate only from a full window of N_J pairs, and a constant effort
@@ -270,6 +297,7 @@ class CadetConfig:
             broyden_min_step_mm=1e-3,
             eiv_noise_mm=0.0,
             release_motion_mm=0.0,
+            probe_resets_settlement=False,
         )
         literal.update(changes)
         literal.setdefault(
@@ -282,10 +310,36 @@ class CadetConfig:
         return dataclasses.replace(self, **changes)
 
 
+_FIELD_KINDS: dict[Any, tuple[tuple[type, ...], str]] = {
+    float: ((int, float), "a number"),
+    int: ((int,), "an integer"),
+    bool: ((bool,), "true or false"),
+    str: ((str,), "a string"),
+    int | None: ((int, type(None)), "an integer or None"),
+    dict[str, Any]: ((dict,), "a table (mapping)"),
+}
+
+
+@functools.cache
+def _field_hints() -> dict[str, Any]:
+    return typing.get_type_hints(CadetConfig)
+
+
+def _check_types(c: CadetConfig) -> None:
+    """Every field has its annotated type (a bool is not a number here)."""
+    hints = _field_hints()
+    for f in dataclasses.fields(c):
+        kinds, expected = _FIELD_KINDS[hints[f.name]]
+        v = getattr(c, f.name)
+        if not isinstance(v, kinds) or (isinstance(v, bool) and bool not in kinds):
+            raise ValueError(f"CadetConfig.{f.name}={v!r}: expected {expected}")
+
+
 def _check_config(c: CadetConfig) -> None:
     def bad(name: str, expected: str) -> ValueError:
         return ValueError(f"CadetConfig.{name}={getattr(c, name)!r}: expected {expected}")
 
+    _check_types(c)
     for name in (
         "entropy_threshold",
         "probe_magnitude_mm",
@@ -314,6 +368,9 @@ def _check_config(c: CadetConfig) -> None:
         v = getattr(c, name)
         if not isinstance(v, int) or isinstance(v, bool) or v < 1:
             raise bad(name, "an integer >= 1")
+    rc = c.recheck_cycles
+    if not isinstance(rc, int) or isinstance(rc, bool) or rc < 0:
+        raise bad("recheck_cycles", "an integer >= 0 (0: off)")
     if not (0.0 < c.lambda_b < 1.0):
         raise bad("lambda_b", "a number in the open interval (0, 1)")
     if not (0.0 < c.gp_gate_belief < 1.0):
@@ -337,8 +394,9 @@ def _check_config(c: CadetConfig) -> None:
         not isinstance(mp, int) or isinstance(mp, bool) or not 1 <= mp <= c.jacobian_window
     ):
         raise bad("jacobian_min_pairs", "None or an integer in [1, jacobian_window]")
-    if not isinstance(c.excite_coupling, bool):
-        raise bad("excite_coupling", "true or false")
+    for name in ("excite_coupling", "probe_resets_settlement"):
+        if not isinstance(getattr(c, name), bool):
+            raise bad(name, "true or false")
     if c.control_weight_scale not in ("absolute", "jacobian"):
         raise bad("control_weight_scale", "'absolute' or 'jacobian'")
     if c.coupled_evidence not in ("gp", "sequential"):

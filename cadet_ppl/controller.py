@@ -17,13 +17,18 @@ Per cycle (Algorithm 1):
    M_t = b_t(τ=1) μ_t(g_t) Ĵ_g,t, and the settlement counter
    (eq. settlement_condition) that ends the trial with a hold.
 
-Departures from the paper, each an option whose default is the paper:
-``transition_epsilon`` (sticky-HMM predict step), the MPC constraints
-(``u_max_mm``, ``workspace_mm``; the paper's QP is unconstrained), and the
-``variant`` ablations of §VII-E/§VII-F. Guards that the paper does not
-discuss and that never change a valid command: non-finite or non-physical (> 1 km) observations are
-skipped (the cycle holds), and every emitted command is clipped to the box
-|u|∞ ≤ u_max — a command outside its limits is never emitted.
+Departures from the paper are options (README, "Departures from the paper"):
+some default to the paper (``transition_epsilon``, the sticky-HMM predict step;
+the ``variant`` ablations of §VII-E/§VII-F), others to the departure, each
+chosen on tuning seeds (the release test, re-check probes off, near-passive
+responses skipped, ...), and :meth:`CadetConfig.paper` restores the literal
+Algorithm 1 wherever a field can express it. The MPC constraints
+(``u_max_mm``, ``workspace_mm``) are always on: the paper's QP is
+unconstrained. Guards that the paper does not discuss and that never change a
+valid command: non-finite or non-physical (> 1 km) observations or grasp
+offsets are skipped (the cycle holds), and every emitted command is clipped to
+the box |u|∞ ≤ u_max and to the workspace — a command outside its limits is
+never emitted.
 """
 
 from __future__ import annotations
@@ -98,9 +103,14 @@ def validate_task(
         raise ValueError(f"p_desired: expected a finite array of shape ({n_p},)")
     if m < min_m:
         raise ValueError(f"m={m}: expected an action dimension >= {min_m}")
-    umax = config.u_max_mm if u_max_mm is None else min(config.u_max_mm, float(u_max_mm))
-    if not (umax > 0 and math.isfinite(umax)):
+    if u_max_mm is not None and not (float(u_max_mm) > 0 and math.isfinite(float(u_max_mm))):
         raise ValueError(f"u_max_mm={u_max_mm!r}: expected a finite number > 0")
+    umax = config.u_max_mm if u_max_mm is None else min(config.u_max_mm, float(u_max_mm))
+    if config.n_initial_probes < 2 * m:
+        raise ValueError(
+            f"CadetConfig.n_initial_probes={config.n_initial_probes}: expected >= 2·m = {2 * m} "
+            "(the initial probes come in opposite pairs and must span the m action directions)"
+        )
     return p_desired, float(umax)
 
 
@@ -214,11 +224,16 @@ class CadetController:
         self.probes = 0  # mode probes (H(b) > H_th) after the N_0 initial ones
         self.excitations = 0  # coupling-excitation probes (excite_coupling)
         self.release_resets = 0  # belief reopenings by the release test (release_motion_mm)
+        self.rechecks = 0  # re-check probe pairs (recheck_cycles)
+        self._recheck_return: Array | None = None  # second half of a re-check pair
+        self._coupled_seen = False  # the belief was confidently Coupled in this trial
+        self._still_cycles = 0  # consecutive task cycles with ‖u‖ ≤ ε_u
         self._prev: Observation | None = None
         self._prev_cycle = 0  # the cycle whose observation is self._prev
         self._last_u = np.zeros(self.m)
         self._excite_pending: Array | None = None  # second half of an excitation pair
         self._e_t = math.nan  # shape error of this cycle's observation (set once in step)
+        self._offset: Array | None = None  # this cycle's grasp offset (None: not usable)
         self.coupled_evidence: CoupledResponseEvidence | None = None
         self._no_coupling = np.zeros((self.n_p, self.n_g))  # J = 0 for the sequential factor
 
@@ -246,6 +261,9 @@ class CadetController:
     # --------------------------------------------------------------------- step
     def step(self, obs: Observation) -> Command:
         """One control cycle: digest 𝒴_{t−1}, then choose u_t (Algorithm 1)."""
+        for name in ("proxy_features", "target_features", "grasp_offset_mm"):
+            if np.iscomplexobj(getattr(obs, name)):
+                raise ValueError(f"observation: {name} must be real (mm), got complex values")
         g = np.asarray(obs.proxy_features, dtype=float)
         p = np.asarray(obs.target_features, dtype=float)
         if g.shape != (self.n_g,) or p.shape != (self.n_p,):
@@ -253,7 +271,13 @@ class CadetController:
                 f"observation: expected proxy ({self.n_g},) and target "
                 f"({self.n_p},) features, got {g.shape} and {p.shape}"
             )
+        offset = np.asarray(obs.grasp_offset_mm, dtype=float)
+        if offset.shape != (self.m,):
+            raise ValueError(
+                f"observation: expected grasp_offset_mm of shape ({self.m},), got {offset.shape}"
+            )
         self.cycle += 1
+        self._offset = offset if np.all(np.abs(offset) < MAX_FEATURE_MM) else None
         if not (np.all(np.abs(g) < MAX_FEATURE_MM) and np.all(np.abs(p) < MAX_FEATURE_MM)):
             finite = np.all(np.isfinite(p))
             self._e_t = float(shape_error(p, self.p_desired)) if finite else math.nan
@@ -266,6 +290,12 @@ class CadetController:
                 p,
                 status="lost_features" if self.n_lost >= MAX_LOST_CYCLES else "skipped_nonfinite",
             )
+        if self._offset is None:
+            # where the grasper is decides which commands keep it in the workspace
+            self._e_t = float(shape_error(p, self.p_desired))
+            self._prev = None
+            self._last_u = np.zeros(self.m)
+            return self._emit(np.zeros(self.m), KIND_HOLD, p, status="unknown_offset")
         self.n_lost = 0
         self._e_t = float(shape_error(p, self.p_desired))
         if self._prev is not None:
@@ -281,12 +311,20 @@ class CadetController:
             g.copy(), p.copy(), obs.time_s, np.asarray(obs.grasp_offset_mm, dtype=float).copy()
         )
         self._prev_cycle = self.cycle
+        if self.q_n > 0 and self.belief.map_mode() == 1:
+            self._coupled_seen |= self.belief.entropy() <= self.config.entropy_threshold
         if self.settled:
             cmd = self._emit(np.zeros(self.m), KIND_HOLD, p, status="settled")
         elif self.q_n == 0:
             cmd = self._emit(self.initial_probes.next(), KIND_PROBE, p, status="initial")
+        elif self._recheck_return is not None:
+            cmd = self._probe_back(p)
         elif self.belief.entropy() > self.config.entropy_threshold and self.config.policy != "none":
             cmd = self._probe(g, p, obs.grasp_offset_mm)
+        elif self._recheck_due():
+            self.rechecks += 1
+            cmd = self._probe(g, p, obs.grasp_offset_mm, status="recheck")
+            self._recheck_return = -cmd.u
         else:
             M0 = self._control_jacobian(g)
             v = self._excitation_direction(M0) if self.config.excite_coupling else None
@@ -295,6 +333,8 @@ class CadetController:
             else:
                 cmd = self._excite(v, p, obs.grasp_offset_mm)
         self._last_u = cmd.u.copy()
+        still = cmd.kind == KIND_TASK and np.linalg.norm(cmd.u) <= self.config.settle_command_mm
+        self._still_cycles = self._still_cycles + 1 if still else 0
         return cmd
 
     # ------------------------------------------------------------ observation
@@ -370,6 +410,25 @@ class CadetController:
         if float(np.linalg.norm(u)) > c.settle_command_mm:
             return False
         return float(mean_displacement(dp)) > c.release_motion_mm
+
+    def _recheck_due(self) -> bool:
+        """The re-check probe (``recheck_cycles``; a departure, 0 = off) is due.
+
+        Armed once the belief has been confidently Coupled in this trial; due
+        while the (confident, else Algorithm 1 is probing already) belief's MAP
+        is Decoupled, the target is outside ε_p, and the last
+        ``recheck_cycles`` cycles were still task cycles (‖u‖ ≤ ε_u): the MPC
+        has stopped because nothing moves the target, which after a lost
+        transmission may no longer be true. Not under a Blocked MAP: there the
+        proxy presses a stopped target, a probe loads the obstacle, and the
+        release test watches for the target springing back.
+        """
+        c = self.config
+        if c.recheck_cycles <= 0 or not self._coupled_seen or c.policy == "none":
+            return False
+        if self.belief.map_mode() != 0 or self._e_t <= c.settle_error_mm:
+            return False
+        return self._still_cycles >= c.recheck_cycles
 
     def _bayes(self, u: Array, dg: Array, dp: Array, mu_J: Array, var_J: Array) -> None:
         """One belief update (eq. bayes); ``coupled_evidence`` picks the Coupled target factor."""
@@ -536,7 +595,8 @@ class CadetController:
         else:
             u = self.config.probe_magnitude_mm * v
             self._excite_pending = None
-        self.settlement.reset()
+        if self.config.probe_resets_settlement:
+            self.settlement.reset()
         self.excitations += 1
         return self._emit(u, KIND_PROBE, p, status="excite")
 
@@ -556,7 +616,7 @@ class CadetController:
         gain2 = float(np.linalg.norm(M0, 2) ** 2) if M0.size and np.all(np.isfinite(M0)) else 0.0
         return r * max(gain2, EFFORT_GAIN_FLOOR)
 
-    def _probe(self, g: Array, p: Array, offset: Array) -> Command:
+    def _probe(self, g: Array, p: Array, offset: Array, *, status: str = "") -> Command:
         """Information-guided probe ⟂ the task direction (eq. eig_action)."""
         assert self.prober is not None
         M, _ = self._task_jacobian(self._control_jacobian(g))
@@ -569,9 +629,19 @@ class CadetController:
         # under the linear response model, opposite displacement)
         if np.any(np.abs(np.asarray(offset) + u) > self.workspace):
             u = -u
-        self.settlement.reset()  # a probe cycle breaks the consecutive run
+        if self.config.probe_resets_settlement:
+            self.settlement.reset()  # a probe cycle breaks the consecutive run
         self.probes += 1
-        return self._emit(u, KIND_PROBE, p, status=self.config.policy, score=choice.score)
+        return self._emit(u, KIND_PROBE, p, status=status or self.config.policy, score=choice.score)
+
+    def _probe_back(self, p: Array) -> Command:
+        """The second half of a re-check pair: back by the first half's δu."""
+        assert self._recheck_return is not None
+        u, self._recheck_return = self._recheck_return, None
+        if self.config.probe_resets_settlement:
+            self.settlement.reset()
+        self.probes += 1
+        return self._emit(u, KIND_PROBE, p, status="recheck")
 
     def _task(self, M0: Array, p: Array, offset: Array) -> Command:
         """Belief-weighted MPC (eq. qp) and the settlement test (eq. settlement_condition)."""
@@ -605,10 +675,17 @@ class CadetController:
         score: float = math.nan,
         weight: float = math.nan,
     ) -> Command:
-        """Clip to the box |u|∞ ≤ u_max (the last guard) and attach diagnostics."""
+        """Clip to the limits (the last guard) and attach diagnostics.
+
+        The limits: |u|∞ ≤ u_max, and the grasper stays in the workspace box
+        |offset + u|∞ ≤ W (a grasper already outside it may only move back).
+        """
         u = np.asarray(u, dtype=float)
         if not np.all(np.isfinite(u)):
             u, kind, status = np.zeros(self.m), KIND_HOLD, "nonfinite_command"
+        if self._offset is not None:
+            w, off = self.workspace, self._offset
+            u = np.clip(u, np.minimum(-w - off, 0.0), np.maximum(w - off, 0.0))
         u = np.clip(u, -self.u_max, self.u_max)
         probs = self.belief.probs
         diag = {

@@ -328,6 +328,7 @@ def summarise(
         "probes": int(getattr(ctrl, "probes", 0)),
         "excitation_probes": int(getattr(ctrl, "excitations", 0)),
         "release_resets": int(getattr(ctrl, "release_resets", 0)),
+        "rechecks": int(getattr(ctrl, "rechecks", 0)),
         "initial_error_mm": float(initial_error) if initial_error is not None else None,
         "final_error_mm": float(err[-1]),
         "settled": bool(getattr(ctrl, "settled", False)),

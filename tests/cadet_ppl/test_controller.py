@@ -74,6 +74,47 @@ def test_bad_observation_shape():
         CadetController(CFG, n_g=12, n_p=8, m=2, p_desired=np.zeros(7))
 
 
+def test_bad_grasp_offset_holds_or_raises():
+    """A non-finite grasp offset leaves the workspace limit undecidable: the cycle
+    holds. An offset of the wrong shape is a caller's error."""
+    ctrl = CadetController(CFG, n_g=12, n_p=8, m=2, p_desired=np.zeros(8))
+    for off in (np.full(2, np.nan), np.array([np.inf, 0.0])):
+        cmd = ctrl.step(Observation(np.zeros(12), np.ones(8), 0.0, off))
+        assert cmd.kind == "hold" and cmd.diagnostics["status"] == "unknown_offset"
+        np.testing.assert_array_equal(cmd.u, 0.0)
+    for off in (np.zeros(3), 0.0):
+        with pytest.raises(ValueError, match="grasp_offset_mm"):
+            ctrl.step(Observation(np.zeros(12), np.ones(8), 0.0, off))
+    with pytest.raises(ValueError, match="target_features must be real"):
+        ctrl.step(Observation(np.zeros(12), np.ones(8) + 1j, 0.0, np.zeros(2)))
+
+
+@pytest.mark.parametrize("seed", range(10010, 10016))
+def test_probes_stay_in_the_workspace_at_its_corner(seed):
+    """A probe whose mirror image leaves the box too is clipped to it; a grasper
+    already outside the box may only move back."""
+    ctrl = CadetController(CFG, n_g=12, n_p=8, m=2, p_desired=np.zeros(8), seed=seed)
+    w = ctrl.workspace
+    rng = np.random.default_rng(seed)
+    for k in range(30):
+        corner = np.array([w, -w]) if k < 20 else np.array([w + 3.0, -w - 3.0])
+        if k == 15:
+            ctrl.belief.reset()  # an open belief: the next cycles probe
+        g, p = rng.normal(size=12), rng.normal(size=8) + 10.0
+        cmd = ctrl.step(Observation(g, p, 0.1 * k, corner))
+        after = corner + cmd.u
+        inside = np.abs(after) <= w + 1e-9
+        assert np.all(inside | (np.abs(after) <= np.abs(corner)))
+        assert np.all(np.abs(cmd.u) <= ctrl.u_max + 1e-12)
+
+
+def test_task_limits_are_checked():
+    with pytest.raises(ValueError, match="u_max_mm"):
+        CadetController(CFG, n_g=12, n_p=8, m=2, p_desired=np.zeros(8), u_max_mm=float("nan"))
+    with pytest.raises(ValueError, match="n_initial_probes"):
+        CadetController(CFG.replace(n_initial_probes=3), n_g=12, n_p=8, m=2, p_desired=np.zeros(8))
+
+
 class _RefusingPlant(LinearPlant):
     """Coupled plant that holds (applies nothing) on cycles 12-30, like a robot in PAUSED."""
 
@@ -196,6 +237,91 @@ def test_release_test_conditions():
     coupled.belief.update_log_likelihoods([0.0, 60.0, 0.0])
     assert not coupled._released(still, moved)  # Coupled explains a moving target
     assert CadetConfig.paper().release_motion_mm == 0.0
+
+
+def test_recheck_conditions():
+    """recheck_cycles: a probe pair after that many still task cycles, once the trial
+    has read Coupled, while a confident Decoupled belief holds the MPC still away
+    from p_d; off by default and in the paper's configuration."""
+    assert CadetConfig().recheck_cycles == 0 and CadetConfig.paper().recheck_cycles == 0
+    assert not _blocked_controller()._recheck_due()
+    ctrl = _blocked_controller(recheck_cycles=3)
+    ctrl._still_cycles = 5
+    ctrl._coupled_seen = True
+    assert not ctrl._recheck_due()  # Blocked: a probe would load the obstacle
+    ctrl.belief.update_log_likelihoods([60.0, 0.0, 0.0])
+    assert ctrl.belief.map_mode() == 0 and ctrl._recheck_due()
+    ctrl._coupled_seen = False
+    assert not ctrl._recheck_due()  # never read Coupled: Algorithm 1's stop stands
+    ctrl._coupled_seen = True
+    ctrl._still_cycles = 2
+    assert not ctrl._recheck_due()  # not yet
+    ctrl._still_cycles = 3
+    ctrl._e_t = 4.0
+    assert not ctrl._recheck_due()  # inside ε_p the settlement test decides
+    ctrl._e_t = 10.0
+    assert ctrl._recheck_due()
+    ctrl.belief.update_log_likelihoods([0.0, 200.0, 0.0])
+    assert ctrl.belief.map_mode() == 1 and not ctrl._recheck_due()
+    quiet = _blocked_controller(recheck_cycles=3, policy="none")
+    quiet.belief.update_log_likelihoods([60.0, 0.0, 0.0])
+    quiet._coupled_seen, quiet._still_cycles = True, 3
+    assert not quiet._recheck_due()  # no probing policy
+    for bad in (-1, 2.5, True, "20"):
+        with pytest.raises(ValueError, match="recheck_cycles"):
+            CFG.replace(recheck_cycles=bad)
+
+
+@pytest.mark.parametrize("resets", [True, False])
+def test_probe_resets_settlement_option(resets):
+    """A probe (mode or excitation) restarts n_s by default; Algorithm 1 (the
+    paper's form, False) changes n_s on MPC cycles only."""
+    plant = LinearPlant("coupled", 10006)
+    obs, _ = plant.reset_plant(10006)
+    cfg = CFG.replace(probe_resets_settlement=resets)
+    ctrl = CadetController(cfg, n_g=12, n_p=8, m=2, p_desired=plant.desired_target)
+    for _ in range(11):  # the N_0 initial probes and their responses: P_n and the prober
+        obs, _ = plant.apply(ctrl.step(obs).u)
+    assert ctrl.q_n == 1 and ctrl.prober is not None
+    g, p, off = obs.proxy_features, obs.target_features, obs.grasp_offset_mm
+    for probe in (lambda: ctrl._probe(g, p, off), lambda: ctrl._excite(np.eye(2)[0], p, off)):
+        ctrl.settlement.count = 7
+        assert probe().kind == "probe"
+        assert ctrl.settlement.count == (0 if resets else 7)
+    assert CadetConfig.paper().probe_resets_settlement is False
+
+
+def _lost_and_restored(recheck_cycles, seed=10005, lost=(11, 40)):
+    """A coupled linear plant whose transmission is lost for cycles ``lost`` and then
+    restored in place (the target does not move when it comes back)."""
+    plant = LinearPlant("coupled", seed)
+    obs, _ = plant.reset_plant(seed)
+    cfg = CFG.replace(recheck_cycles=recheck_cycles, settle_error_mm=1.0)
+    ctrl = CadetController(
+        cfg, n_g=12, n_p=8, m=2, p_desired=plant.desired_target, u_max_mm=5.0, seed=seed
+    )
+    statuses = []
+    for k in range(150):
+        plant.mode = "decoupled" if lost[0] <= k < lost[1] else "coupled"
+        cmd = ctrl.step(obs)
+        statuses.append(cmd.diagnostics["status"])
+        if ctrl.settled:
+            break
+        obs, _ = plant.apply(cmd.u)
+    return ctrl, statuses
+
+
+def test_recheck_finds_a_restored_transmission():
+    """Algorithm 1 stops for good once the lost transmission reads Decoupled; the
+    re-check probes find it restored and the task finishes."""
+    paper, _ = _lost_and_restored(0)
+    assert not paper.settled and paper._e_t > 1.0 and paper.probes == 0
+    ctrl, statuses = _lost_and_restored(20)
+    first = statuses.index("recheck")
+    assert 11 + 20 <= first and statuses[first + 2 : first + 22].count("recheck") == 0
+    assert statuses[first + 1] == "recheck"  # the pair's second half: back by −δu
+    assert ctrl.rechecks >= 1 and ctrl.probes == 2 * ctrl.rechecks
+    assert ctrl.settled and ctrl._e_t <= 1.0 and ctrl.belief.map_mode() == 1
 
 
 @pytest.mark.parametrize("variant", ["full", "direct_gp_update"])
