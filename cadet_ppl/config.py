@@ -201,17 +201,18 @@ class CadetConfig:
     """Re-check probes (cycles; 0 is off, Algorithm 1). Once the belief has been
     confidently Coupled in this trial (H(b) ≤ H_th, MAP Coupled), while it is
     confident in Decoupled, the target is outside ε_p and the trial has not
-    settled, a probe pair follows every ``recheck_cycles`` consecutive
-    still task cycles (‖u‖ ≤ ε_u): the policy's choice δu (as Algorithm 1
-    would make it with H(b) > H_th), then −δu, so the grasper comes back. A
-    transmission that was seen and then lost can come back (an obstacle
-    released, the target freed) without the target moving on its own: the
-    release test sees a target that springs back, this sees one that does not.
-    Not armed in a trial that never read Coupled, and not under a Blocked MAP:
-    there the proxy presses a stopped target and a probe loads the obstacle (on
-    pancreas tuning seeds, persistent block, every 20 cycles: peak contact
-    force 1.8× with pairs, 4.4× with single probes). Departure; off by
-    default."""
+    settled, a probe pair follows ``recheck_cycles`` · 2^k consecutive still
+    task cycles (‖u‖ ≤ ε_u), k the re-checks since the belief last read
+    Coupled, so a transmission that stays lost is re-checked ever more rarely:
+    the policy's choice δu (as Algorithm 1 would make it with H(b) > H_th),
+    then −δu, so the grasper comes back. A transmission that was seen and then
+    lost can come back (an obstacle released, the target freed) without the
+    target moving on its own: the release test sees a target that springs
+    back, this sees one that does not. Not armed in a trial that never read
+    Coupled, and not under a Blocked MAP: there the proxy presses a stopped
+    target and a probe loads the obstacle (pancreas tuning seeds, persistent
+    block, a re-check every 20 cycles: peak contact force 1.8× with pairs,
+    4.4× with single probes). Departure; off by default."""
     horizon: int = 10
     """T: MPC prediction horizon (eq. qp)."""
     control_weight: float = 1.0

@@ -228,6 +228,7 @@ class CadetController:
         self._recheck_return: Array | None = None  # second half of a re-check pair
         self._coupled_seen = False  # the belief was confidently Coupled in this trial
         self._still_cycles = 0  # consecutive task cycles with ‖u‖ ≤ ε_u
+        self._recheck_round = 0  # re-checks since the belief was last confidently Coupled
         self._prev: Observation | None = None
         self._prev_cycle = 0  # the cycle whose observation is self._prev
         self._last_u = np.zeros(self.m)
@@ -312,7 +313,8 @@ class CadetController:
         )
         self._prev_cycle = self.cycle
         if self.q_n > 0 and self.belief.map_mode() == 1:
-            self._coupled_seen |= self.belief.entropy() <= self.config.entropy_threshold
+            if self.belief.entropy() <= self.config.entropy_threshold:
+                self._coupled_seen, self._recheck_round = True, 0
         if self.settled:
             cmd = self._emit(np.zeros(self.m), KIND_HOLD, p, status="settled")
         elif self.q_n == 0:
@@ -323,6 +325,7 @@ class CadetController:
             cmd = self._probe(g, p, obs.grasp_offset_mm)
         elif self._recheck_due():
             self.rechecks += 1
+            self._recheck_round += 1
             cmd = self._probe(g, p, obs.grasp_offset_mm, status="recheck")
             self._recheck_return = -cmd.u
         else:
@@ -411,24 +414,35 @@ class CadetController:
             return False
         return float(mean_displacement(dp)) > c.release_motion_mm
 
-    def _recheck_due(self) -> bool:
-        """The re-check probe (``recheck_cycles``; a departure, 0 = off) is due.
+    @property
+    def recheck_armed(self) -> bool:
+        """A re-check probe will come if the robot keeps standing still.
 
-        Armed once the belief has been confidently Coupled in this trial; due
-        while the (confident, else Algorithm 1 is probing already) belief's MAP
-        is Decoupled, the target is outside ε_p, and the last
-        ``recheck_cycles`` cycles were still task cycles (‖u‖ ≤ ε_u): the MPC
+        Armed once the belief has been confidently Coupled in this trial, while
+        the belief's MAP is Decoupled and the target is outside ε_p: the MPC
         has stopped because nothing moves the target, which after a lost
         transmission may no longer be true. Not under a Blocked MAP: there the
         proxy presses a stopped target, a probe loads the obstacle, and the
-        release test watches for the target springing back.
+        release test watches for the target springing back. (A quiescent
+        trial is not over while this holds: ``run_trial``'s early stop asks.)
         """
         c = self.config
         if c.recheck_cycles <= 0 or not self._coupled_seen or c.policy == "none":
             return False
-        if self.belief.map_mode() != 0 or self._e_t <= c.settle_error_mm:
+        return self.belief.map_mode() == 0 and self._e_t > c.settle_error_mm
+
+    def _recheck_due(self) -> bool:
+        """The re-check probe (``recheck_cycles``; a departure, 0 = off) is due.
+
+        While :attr:`recheck_armed` (and the belief is confident: otherwise
+        Algorithm 1 is probing already), after ``recheck_cycles`` · 2^k still
+        task cycles (‖u‖ ≤ ε_u), k the re-checks since the belief was last
+        confidently Coupled: a transmission that stays lost is re-checked
+        ever more rarely (about log₂ of the time it has been lost).
+        """
+        if not self.recheck_armed:
             return False
-        return self._still_cycles >= c.recheck_cycles
+        return self._still_cycles >= self.config.recheck_cycles << self._recheck_round
 
     def _bayes(self, u: Array, dg: Array, dp: Array, mu_J: Array, var_J: Array) -> None:
         """One belief update (eq. bayes); ``coupled_evidence`` picks the Coupled target factor."""

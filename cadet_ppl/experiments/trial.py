@@ -6,9 +6,10 @@ plant's ground truth (``info``); the controller itself never does.
 Early stop (identical for every controller and variant, documented in the
 README): a trial ends when the controller holds after settling, or when it is
 *quiescent* — for N_s consecutive cycles the belief entropy is below H_th and
-the command norm at most ε_u, and over those cycles the shape error fell by no
-more than ε_u — or at ``max_cycles``. Quiescence only cuts cycles in which
-nothing changes; ``early_stop=False`` runs to the limit.
+the command norm at most ε_u, no re-check probe is armed (``recheck_cycles``),
+and over those cycles the shape error fell by no more than ε_u — or at
+``max_cycles``. Quiescence only cuts cycles in which nothing changes;
+``early_stop=False`` runs to the limit.
 """
 
 from __future__ import annotations
@@ -193,6 +194,7 @@ def run_trial(
             calm = (
                 d["entropy"] < cfg.entropy_threshold
                 and float(np.linalg.norm(cmd.u)) <= cfg.settle_command_mm
+                and not getattr(ctrl, "recheck_armed", False)
             )
             quiet = quiet + 1 if calm else 0
             errors.append(float(d["error"]))

@@ -316,12 +316,34 @@ def test_recheck_finds_a_restored_transmission():
     re-check probes find it restored and the task finishes."""
     paper, _ = _lost_and_restored(0)
     assert not paper.settled and paper._e_t > 1.0 and paper.probes == 0
-    ctrl, statuses = _lost_and_restored(20)
-    first = statuses.index("recheck")
-    assert 11 + 20 <= first and statuses[first + 2 : first + 22].count("recheck") == 0
-    assert statuses[first + 1] == "recheck"  # the pair's second half: back by −δu
+    ctrl, statuses = _lost_and_restored(10, lost=(11, 60))
+    at = [k for k, s in enumerate(statuses) if s == "recheck"]
+    # pairs after 10, then 20 still cycles (the interval doubles while it stays lost)
+    assert at[:4] == [at[0], at[0] + 1, at[0] + 22, at[0] + 23] and at[0] >= 11 + 10
     assert ctrl.rechecks >= 1 and ctrl.probes == 2 * ctrl.rechecks
     assert ctrl.settled and ctrl._e_t <= 1.0 and ctrl.belief.map_mode() == 1
+
+
+class _LostPlant(LinearPlant):
+    """Coupled until its 12th command, Decoupled from then on (an adhesion failure)."""
+
+    def apply(self, u):
+        self.n = getattr(self, "n", 0) + 1
+        self.mode = "decoupled" if self.n >= 12 else "coupled"
+        return super().apply(u)
+
+
+@pytest.mark.parametrize("recheck", [0, 10])
+def test_early_stop_waits_for_an_armed_recheck(recheck):
+    """The runner's quiescence stop cuts a trial only when the controller will not
+    act again on its own: an armed re-check keeps the trial running."""
+    cfg = CFG.replace(recheck_cycles=recheck, settle_error_mm=1.0)
+    spec = TrialSpec(mode="coupled", seed=10005, config=cfg, max_cycles=120)
+    summary, _ = run_trial(spec, plant=_LostPlant("coupled", 10005))
+    if recheck:
+        assert summary["cycles"] == 120 and summary["rechecks"] >= 2
+    else:
+        assert summary["cycles"] < 60 and summary["rechecks"] == 0
 
 
 @pytest.mark.parametrize("variant", ["full", "direct_gp_update"])
