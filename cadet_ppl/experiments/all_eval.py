@@ -205,9 +205,10 @@ def _headline(results: dict[str, Any]) -> list[str]:
         )
     none = m.get("none_lb0.4")
     if none:
+        paper_bd = ref["mode_identification"]["no_probing"]["blocked_misclassified_as_decoupled"]
         rows.append(
             f"| Blocked → Decoupled/undecided, no probing | "
-            f"{pct(none['blocked_decoupled_or_undecided'])} | 92.0 % (→ Decoupled) |"
+            f"{pct(none['blocked_decoupled_or_undecided'])} | {pct(paper_bd)} (→ Decoupled) |"
         )
     man = results.get("manipulation", {})
     ab = {r["variant"]: r for r in ref["component_ablation"]}

@@ -313,6 +313,7 @@ def report(suites: dict[str, Any]) -> str:
     ]
     paper_rows = {"eig": ref["cadet"], "random": ref["random_probing"]}
     lb_ref = {r["lambda_b"]: r for r in paper_reference()["lambda_b_sensitivity"]}
+    no_probe = f"{100 * ref['no_probing']['blocked_misclassified_as_decoupled']:.0f} %"
     for s in suites.values():
         p = paper_rows.get(s["policy"], {})
         if s["policy"] == "eig" and s["lambda_b"] in lb_ref and s["lambda_b"] != 0.4:
@@ -331,7 +332,7 @@ def report(suites: dict[str, Any]) -> str:
         lines.append(
             f"**{tag}**"
             + (
-                " — paper (no probing): 92 % of Blocked → Decoupled"
+                f" — paper (no probing): {no_probe} of Blocked → Decoupled"
                 if s["policy"] == "none"
                 else ""
             )
@@ -345,7 +346,7 @@ def report(suites: dict[str, Any]) -> str:
             lines.append("")
             lines.append(
                 f"Blocked identified as Decoupled or left undecided: "
-                f"{pct(s['blocked_decoupled_or_undecided'])} (paper: 92 % as Decoupled)"
+                f"{pct(s['blocked_decoupled_or_undecided'])} (paper: {no_probe} as Decoupled)"
             )
         lines.append("")
     return "\n".join(lines) + "\n"
