@@ -2,37 +2,24 @@
 FakeSocketStreamer → sim2d pancreas scene (coupled) → features back → controller.
 
 The lead's trial runner drives the DvrkPlant exactly as it drives sim2d. Checks
-that the coupled mode is identified and that the target error falls. Skips, with
-the reason, while ``cadet_ppl.controller`` or ``sim2d.make_env`` is unavailable.
+that the coupled mode is identified and that the target error falls.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import importlib
 from typing import Any
 
 import numpy as np
 import pytest
 
-
-def _require(module: str, attr: str) -> Any:
-    try:
-        mod = importlib.import_module(module)
-    except ImportError as exc:
-        pytest.skip(f"{module} is not importable yet ({exc})")
-    if not hasattr(mod, attr):
-        pytest.skip(f"{module}.{attr} does not exist yet")
-    return getattr(mod, attr)
+from cadet_ppl.experiments import trial
+from sim2d import make_env
 
 
 def test_coupled_trial_over_the_fake_identifies_the_mode_and_reduces_the_error(
     rig: Any, h: Any
 ) -> None:
-    _require("cadet_ppl.controller", "CadetController")
-    make_env = _require("sim2d", "make_env")
-    trial = importlib.import_module("cadet_ppl.experiments.trial")
-
     scene = make_env(scenario="pancreas", mode="coupled", seed=0)
     # advertise the scene's own bound (|u|_inf <= u_max_mm) so the sim never clips
     safety = dataclasses.replace(h.SAFETY, max_increment_m=scene.u_max_mm * np.sqrt(2) / 1000)
