@@ -197,7 +197,7 @@ class CadetConfig:
     control cycles with no probe among them. Departure (the default): Algorithm
     1 changes n_s only on its MPC cycles (False), so there a probe between two
     runs of quiet MPC cycles joins them."""
-    recheck_cycles: int = 0
+    recheck_cycles: int = 20
     """Re-check probes (cycles; 0 is off, Algorithm 1). Once the belief has been
     confidently Coupled in this trial (H(b) ≤ H_th, MAP Coupled), while it is
     confident in Decoupled, the target is outside ε_p and the trial has not
@@ -212,7 +212,12 @@ class CadetConfig:
     Coupled, and not under a Blocked MAP: there the proxy presses a stopped
     target and a probe loads the obstacle (pancreas tuning seeds, persistent
     block, a re-check every 20 cycles: peak contact force 1.8× with pairs,
-    4.4× with single probes). Departure; off by default."""
+    4.4× with single probes). Departure (the default, 20 = N_s: the robot waits
+    one settlement window before it re-checks): on pancreas_weak tuning seeds,
+    where an engaged obstacle reads as Decoupled, transient-block success 90 →
+    100 % and final error 2.0 → 0.6 mm, identification unchanged; on pancreas and
+    pancreas_hard only adhesion-failure trials changed (4 pairs each, the mode
+    unchanged). Counted as ``rechecks`` (pairs), not as mode ``probes``."""
     horizon: int = 10
     """T: MPC prediction horizon (eq. qp)."""
     control_weight: float = 1.0
@@ -298,6 +303,7 @@ class CadetConfig:
             broyden_min_step_mm=1e-3,
             eiv_noise_mm=0.0,
             release_motion_mm=0.0,
+            recheck_cycles=0,
             probe_resets_settlement=False,
         )
         literal.update(changes)

@@ -20,7 +20,7 @@ Per cycle (Algorithm 1):
 Departures from the paper are options (README, "Departures from the paper"):
 some default to the paper (``transition_epsilon``, the sticky-HMM predict step;
 the ``variant`` ablations of §VII-E/§VII-F), others to the departure, each
-chosen on tuning seeds (the release test, re-check probes off, near-passive
+chosen on tuning seeds (the release test, re-check probes, near-passive
 responses skipped, ...), and :meth:`CadetConfig.paper` restores the literal
 Algorithm 1 wherever a field can express it. The MPC constraints
 (``u_max_mm``, ``workspace_mm``) are always on: the paper's QP is
@@ -224,7 +224,7 @@ class CadetController:
         self.probes = 0  # mode probes (H(b) > H_th) after the N_0 initial ones
         self.excitations = 0  # coupling-excitation probes (excite_coupling)
         self.release_resets = 0  # belief reopenings by the release test (release_motion_mm)
-        self.rechecks = 0  # re-check probe pairs (recheck_cycles)
+        self.rechecks = 0  # re-check probe pairs (recheck_cycles), not in ``probes``
         self._recheck_return: Array | None = None  # second half of a re-check pair
         self._coupled_seen = False  # the belief was confidently Coupled in this trial
         self._still_cycles = 0  # consecutive task cycles with ‖u‖ ≤ ε_u
@@ -645,7 +645,8 @@ class CadetController:
             u = -u
         if self.config.probe_resets_settlement:
             self.settlement.reset()  # a probe cycle breaks the consecutive run
-        self.probes += 1
+        if not status:  # a mode probe (re-checks are counted as ``rechecks``)
+            self.probes += 1
         return self._emit(u, KIND_PROBE, p, status=status or self.config.policy, score=choice.score)
 
     def _probe_back(self, p: Array) -> Command:
@@ -654,7 +655,6 @@ class CadetController:
         u, self._recheck_return = self._recheck_return, None
         if self.config.probe_resets_settlement:
             self.settlement.reset()
-        self.probes += 1
         return self._emit(u, KIND_PROBE, p, status="recheck")
 
     def _task(self, M0: Array, p: Array, offset: Array) -> Command:

@@ -389,6 +389,7 @@ def transient_block(args: argparse.Namespace, base: CadetConfig, out: Path) -> d
             "release_motion_mm": cfg.release_motion_mm,
             "engaged": float(np.mean([r["engaged_cycles"] > 0 for r in res])),
             "release_resets": float(np.mean([r["release_resets"] for r in res])),
+            "rechecks": float(np.mean([r.get("rechecks", 0) for r in res])),
             **task_metrics(res, cfg.settle_error_mm),
         }
     # CADeT (the base configuration) minus every other controller, same seeds
@@ -623,10 +624,10 @@ def report(summary: dict[str, Any]) -> str:
             "(Blocked need not persist, §VII-A). Same seeds for every controller; "
             "trials run to the cycle limit.",
             "",
-            "| controller | ε_trans | release test (mm) | belief reopenings | trials | "
-            "engaged | success | task time (s) | time to e ≤ ε_p (s) | final error (mm) | "
-            "avg DTR | approach DTR |",
-            "|---|---|---|---|---|---|---|---|---|---|---|---|",
+            "| controller | ε_trans | release test (mm) | belief reopenings | re-check pairs | "
+            "trials | engaged | success | task time (s) | time to e ≤ ε_p (s) | "
+            "final error (mm) | avg DTR | approach DTR |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
         ]
         tb = summary["transient_block"]
         for label, s in tb.items():
@@ -634,8 +635,10 @@ def report(summary: dict[str, Any]) -> str:
             eps = f"{s['transition_epsilon']:g}" if cadet else "–"
             resets = s.get("release_resets")
             opened = f"{resets:.1f}" if cadet and resets is not None else "–"
+            checks = s.get("rechecks")
+            rechecked = f"{checks:.1f}" if cadet and checks is not None else "–"
             lines.append(
-                f"| {label} | {eps} | {_release(s) if cadet else '–'} | {opened} | "
+                f"| {label} | {eps} | {_release(s) if cadet else '–'} | {opened} | {rechecked} | "
                 f"{s['trials']} | {pct(s['engaged'])} | "
                 f"{pct(s['success_rate'])} | {fmt_ms(s['task_time_s'])} | "
                 f"{fmt_ms(s['conv_time_s'], 2)} | {fmt_ms(s['final_error_mm'])} | "

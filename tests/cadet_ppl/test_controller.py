@@ -243,8 +243,8 @@ def test_recheck_conditions():
     """recheck_cycles: a probe pair after that many still task cycles, once the trial
     has read Coupled, while a confident Decoupled belief holds the MPC still away
     from p_d; off by default and in the paper's configuration."""
-    assert CadetConfig().recheck_cycles == 0 and CadetConfig.paper().recheck_cycles == 0
-    assert not _blocked_controller()._recheck_due()
+    assert CadetConfig().recheck_cycles == 20 and CadetConfig.paper().recheck_cycles == 0
+    assert not _blocked_controller(recheck_cycles=0)._recheck_due()
     ctrl = _blocked_controller(recheck_cycles=3)
     ctrl._still_cycles = 5
     ctrl._coupled_seen = True
@@ -320,7 +320,7 @@ def test_recheck_finds_a_restored_transmission():
     at = [k for k, s in enumerate(statuses) if s == "recheck"]
     # pairs after 10, then 20 still cycles (the interval doubles while it stays lost)
     assert at[:4] == [at[0], at[0] + 1, at[0] + 22, at[0] + 23] and at[0] >= 11 + 10
-    assert ctrl.rechecks >= 1 and ctrl.probes == 2 * ctrl.rechecks
+    assert ctrl.rechecks >= 1 and ctrl.probes == 0  # re-checks are not mode probes
     assert ctrl.settled and ctrl._e_t <= 1.0 and ctrl.belief.map_mode() == 1
 
 
