@@ -36,7 +36,8 @@ mode for 3 consecutive cycles.
 
 **Manipulation through a transient block (beyond the paper's tables).** The
 same coupled tasks, obstacle and release for CADeT (ε = 0, ``--transition-epsilon``,
-and without the release test), its three component ablations and every baseline:
+without the release test and without re-checks), its three component ablations
+and every baseline:
 the paper's simulated trials, where Blocked "need not persist throughout the
 entire trial", are where mode conditioning has something to condition on.
 Success, task time, time to e ≤ ε_p, final error, average and approach DTR as
@@ -354,8 +355,10 @@ def transient_block(args: argparse.Namespace, base: CadetConfig, out: Path) -> d
     removed at ``--release-time`` (the paper's Blocked mode "need not persist
     throughout the entire trial"). CADeT with the base configuration (the
     paper's ε = 0 by default), with ``--transition-epsilon`` and without the
-    release test (``release_motion_mm = 0``), its three component ablations (the
-    base configuration) and every baseline; trials run to the cycle limit.
+    release test (``release_motion_mm = 0``) and without re-checks
+    (``recheck_cycles = 0``; each row left out when the base already is), its
+    three component ablations (the base configuration) and every baseline;
+    trials run to the cycle limit.
     """
     from cadet_ppl.baselines import BASELINES
 
@@ -375,6 +378,8 @@ def transient_block(args: argparse.Namespace, base: CadetConfig, out: Path) -> d
     ]
     if base.release_motion_mm > 0:  # else it would repeat the base configuration
         runs.insert(2, ("cadet_no_release", "cadet", base.replace(release_motion_mm=0.0)))
+    if base.recheck_cycles > 0:  # likewise
+        runs.insert(3, ("cadet_no_recheck", "cadet", base.replace(recheck_cycles=0)))
     table: dict[str, Any] = {}
     results: dict[str, list[dict[str, Any]]] = {}
     for label, controller, cfg in runs:

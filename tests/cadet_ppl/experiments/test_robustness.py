@@ -70,6 +70,7 @@ def test_tiny_robustness(tmp_path):
     assert {tb[k]["variant"] for k in ablations} == set(robustness.VARIANTS) - {"full"}
     assert tb["cadet"]["release_motion_mm"] == 1.8
     assert tb["cadet_no_release"]["release_motion_mm"] == 0.0
+    assert tb["cadet"]["rechecks"] >= 0 and "cadet_no_recheck" in tb
     assert "| cadet_no_release | 0 | off |" in (tmp_path / "report.md").read_text()
     assert "paired_cadet_minus" not in tb["cadet"]
     assert tb["fem_based"]["paired_cadet_minus"]["average_dtr"]["n"] == 1
@@ -203,6 +204,7 @@ def test_no_release_rows_only_where_the_base_runs_the_test(tmp_path):
     assert robustness.main(argv) == 0
     s = json.loads((tmp_path / "summary.json").read_text())
     assert "cadet_no_release" not in s["transient_block"]
+    assert "cadet_no_recheck" not in s["transient_block"]  # paper.toml: recheck_cycles = 0
     assert s["transient_block"]["cadet"]["release_motion_mm"] == 0.0
     assert not any(k.endswith("_no_release") for k in s["switches"])
     assert "| cadet | 0 | off |" in (tmp_path / "report.md").read_text()
