@@ -316,6 +316,7 @@ def print_summary(s: dict[str, Any], events: dict[str, float] | None = None) -> 
         f"{verdict}  "
         f"probes {s['probes']} (+{s['config']['n_initial_probes']} initial"
         + (f", +{s['excitation_probes']} excitation" if s.get("excitation_probes") else "")
+        + (f", +{s['rechecks']} re-check pairs" if s.get("rechecks") else "")
         + ")"
         + (
             f"  belief reopened {s['release_resets']}× (release test)"

@@ -65,6 +65,26 @@ def test_run_scene_events(tmp_path, capsys):
     assert not bad.exists()
 
 
+def test_run_recheck_finds_a_released_weak_target(tmp_path, capsys):
+    """pancreas_weak, one tuning seed: the engaged obstacle reads as Decoupled and the
+    released target barely springs back (the release test stays silent); a re-check
+    pair finds it coupled again and the task ends inside ε_p. Without re-checks the
+    robot stays still short of p_d."""
+    from pathlib import Path
+
+    example = Path(__file__).resolve().parents[2] / "examples" / "pancreas_weak.toml"
+    no_recheck = tmp_path / "no_recheck.toml"
+    no_recheck.write_text(example.read_text() + "recheck_cycles = 0\n")
+    argv = ["run", "--scenario", "pancreas_weak", "--seed", "11002", "--quiet"]
+    argv += ["--obstacle-at", "1.2", "--release-at", "4"]
+    for config, out in ((example, tmp_path / "on"), (no_recheck, tmp_path / "off")):
+        assert main([*argv, "--config", str(config), "--out", str(out)]) == 0
+    on, off = load_trial(tmp_path / "on").summary, load_trial(tmp_path / "off").summary
+    assert on["rechecks"] >= 1 and on["release_resets"] == 0 and on["success"]
+    assert "re-check pairs" in capsys.readouterr().out
+    assert off["rechecks"] == 0 and not off["success"] and off["final_map_mode"] == "decoupled"
+
+
 def test_viewer_choices_open_on_this_trial():
     """The live panel's dropdowns open on their first entry and Restart reads them."""
     from cadet_ppl.run_cmd import current_first
