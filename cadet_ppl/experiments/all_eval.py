@@ -228,10 +228,19 @@ def _headline(results: dict[str, Any]) -> list[str]:
     tb = results.get("robustness", {}).get("transient_block", {})
     if "cadet" in tb:
         me = tb["cadet"]
-        title = f"CADeT (ε = {me['transition_epsilon']:g}" + (
-            f", release test {me['release_motion_mm']:g} mm)"
-            if me.get("release_motion_mm")
-            else ", no release test)"
+        title = (
+            f"CADeT (ε = {me['transition_epsilon']:g}"
+            + (
+                f", release test {me['release_motion_mm']:g} mm"
+                if me.get("release_motion_mm")
+                else ", no release test"
+            )
+            + (
+                f", re-checks after {me['recheck_cycles']} cycles"
+                if me.get("recheck_cycles")
+                else ""
+            )
+            + ")"
         )
         groups = {
             "CADeT's other settings and ablations": [

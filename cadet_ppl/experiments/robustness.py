@@ -392,6 +392,7 @@ def transient_block(args: argparse.Namespace, base: CadetConfig, out: Path) -> d
             "variant": cfg.variant,
             "transition_epsilon": cfg.transition_epsilon,
             "release_motion_mm": cfg.release_motion_mm,
+            "recheck_cycles": cfg.recheck_cycles,
             "engaged": float(np.mean([r["engaged_cycles"] > 0 for r in res])),
             "release_resets": float(np.mean([r["release_resets"] for r in res])),
             "rechecks": float(np.mean([r.get("rechecks", 0) for r in res])),

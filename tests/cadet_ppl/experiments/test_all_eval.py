@@ -49,7 +49,8 @@ def test_tiny_all(tmp_path, monkeypatch):
         assert part in text
     assert "paper" in text.lower()
     assert (
-        "| transient block, average DTR: CADeT (ε = 0, release test 1.8 mm) / "
+        "| transient block, average DTR: CADeT (ε = 0, release test 1.8 mm, "
+        "re-checks after 20 cycles) / "
         "CADeT's other settings and ablations / the baselines |" in text
     )
     # the paper's figures by default, each listed in the report
