@@ -11,8 +11,8 @@ field back to the paper's literal form. Load from TOML with
 from __future__ import annotations
 
 import dataclasses
-import functools
 import math
+import numbers
 import tomllib
 import typing
 from dataclasses import dataclass, field
@@ -318,28 +318,39 @@ class CadetConfig:
 
 
 _FIELD_KINDS: dict[Any, tuple[tuple[type, ...], str]] = {
-    float: ((int, float), "a number"),
-    int: ((int,), "an integer"),
+    float: ((numbers.Real,), "a number"),
+    int: ((numbers.Integral,), "an integer"),
     bool: ((bool,), "true or false"),
     str: ((str,), "a string"),
-    int | None: ((int, type(None)), "an integer or None"),
+    int | None: ((numbers.Integral, type(None)), "an integer or None"),
     dict[str, Any]: ((dict,), "a table (mapping)"),
 }
 
 
-@functools.cache
-def _field_hints() -> dict[str, Any]:
-    return typing.get_type_hints(CadetConfig)
+_FIELD_HINTS: dict[type, dict[str, Any]] = {}
+
+
+def _field_hints(cls: type) -> dict[str, Any]:
+    if cls not in _FIELD_HINTS:
+        _FIELD_HINTS[cls] = typing.get_type_hints(cls)
+    return _FIELD_HINTS[cls]
 
 
 def _check_types(c: CadetConfig) -> None:
-    """Every field has its annotated type (a bool is not a number here)."""
-    hints = _field_hints()
+    """Every field has its annotated type (a bool is not a number here; numpy scalars are)."""
+    hints = _field_hints(type(c))
     for f in dataclasses.fields(c):
+        if hints[f.name] not in _FIELD_KINDS:
+            continue  # a subclass's own field: its own checks
         kinds, expected = _FIELD_KINDS[hints[f.name]]
         v = getattr(c, f.name)
         if not isinstance(v, kinds) or (isinstance(v, bool) and bool not in kinds):
             raise ValueError(f"CadetConfig.{f.name}={v!r}: expected {expected}")
+        # a numpy scalar becomes the Python number (the checks below, TOML, JSON)
+        if isinstance(v, numbers.Integral) and not isinstance(v, (int, bool)):
+            object.__setattr__(c, f.name, int(v))
+        elif isinstance(v, numbers.Real) and not isinstance(v, (int, float)):
+            object.__setattr__(c, f.name, float(v))
 
 
 def _check_config(c: CadetConfig) -> None:

@@ -86,6 +86,20 @@ def test_check_out_path(tmp_path):
         check_out_path("--json", tmp_path, directory=False)
 
 
+def test_check_out_path_asks_the_folder_it_writes(tmp_path, monkeypatch):
+    """An existing output folder must itself be writable, whatever its parent is."""
+    from cadet_ppl.experiments import report
+
+    out = tmp_path / "out"
+    out.mkdir()
+    writable = {str(out)}
+    monkeypatch.setattr(report.os, "access", lambda p, mode: str(p) in writable)
+    report.check_out_path("--out", out)  # the parent is "read-only": fine, out is written
+    writable.clear()
+    with pytest.raises(ValueError, match="--out"):
+        report.check_out_path("--out", out)
+
+
 def test_failed_json_write_leaves_no_tmp(tmp_path):
     from cadet_ppl.benchmarking import write_json
 

@@ -20,7 +20,8 @@ A baseline is a controller with the same interface as
   certainty (b = [0, 1, 0], H = 0): every baseline implicitly assumes that the
   target follows the robot. The trial runner's rules (identification,
   quiescence early stop) therefore treat baselines exactly as they treat a
-  CADeT controller whose belief has converged.
+  CADeT controller whose belief has converged on Coupled (so no re-check
+  probe is armed: ``recheck_armed`` is CADeT's only).
 """
 
 from __future__ import annotations

@@ -67,16 +67,17 @@ def check_out_path(flag: str, path: str | Path, *, directory: bool = True) -> Pa
     """``path`` as a Path; ``ValueError`` naming ``flag`` unless it can be written.
 
     Called before any work is done. A ``directory`` output may exist already
-    (suites resume from it) but must not be a file; a file output must not be a
-    directory. Either way the missing folders above it must be creatable: the
-    nearest existing one is a writable directory.
+    (suites resume from it) but must not be a file, and is then itself the
+    folder that must be writable; a file output must not be a directory.
+    Otherwise the missing folders above the path must be creatable: the nearest
+    existing one is a writable directory.
     """
     p = Path(path)
     if directory and p.exists() and not p.is_dir():
         raise ValueError(f"{flag} {str(p)!r}: expected a directory path, got an existing file")
     if not directory and p.is_dir():
         raise ValueError(f"{flag} {str(p)!r}: expected a file path, got an existing directory")
-    above = p.absolute().parent
+    above = p.absolute() if directory and p.is_dir() else p.absolute().parent
     while not above.exists():
         above = above.parent
     if not above.is_dir() or not os.access(above, os.W_OK | os.X_OK):

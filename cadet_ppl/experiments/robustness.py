@@ -376,10 +376,12 @@ def transient_block(args: argparse.Namespace, base: CadetConfig, out: Path) -> d
         *((f"cadet_{v}", "cadet", base.replace(variant=v)) for v in VARIANTS if v != "full"),
         *((name, name, base) for name in BASELINES),
     ]
+    settings = 2  # after cadet and cadet_eps…: the base with one departure off
     if base.release_motion_mm > 0:  # else it would repeat the base configuration
-        runs.insert(2, ("cadet_no_release", "cadet", base.replace(release_motion_mm=0.0)))
+        runs.insert(settings, ("cadet_no_release", "cadet", base.replace(release_motion_mm=0.0)))
+        settings += 1
     if base.recheck_cycles > 0:  # likewise
-        runs.insert(3, ("cadet_no_recheck", "cadet", base.replace(recheck_cycles=0)))
+        runs.insert(settings, ("cadet_no_recheck", "cadet", base.replace(recheck_cycles=0)))
     table: dict[str, Any] = {}
     results: dict[str, list[dict[str, Any]]] = {}
     for label, controller, cfg in runs:

@@ -3,7 +3,7 @@
 The runner is the only place that sees both the controller's commands and the
 plant's ground truth (``info``); the controller itself never does.
 
-Early stop (identical for every controller and variant, documented in the
+Early stop (one rule for every controller and variant, documented in the
 README): a trial ends when the controller holds after settling, or when it is
 *quiescent* — for N_s consecutive cycles the belief entropy is below H_th and
 the command norm at most ε_u, no re-check probe is armed (``recheck_cycles``),

@@ -71,3 +71,16 @@ def test_paper_preset_matches_its_toml():
     assert load_config(toml) == CadetConfig.paper()
     assert CadetConfig.paper().belief_min_action_mm == 0.0
     assert CadetConfig.paper(lambda_b=0.6).lambda_b == 0.6
+
+
+def test_numpy_scalars_become_python_numbers():
+    """A numpy scalar is a number of its kind (turned into the Python one); a bool
+    or a float is not an integer field's value."""
+    import numpy as np
+
+    c = CadetConfig(lambda_b=np.float32(0.5), n_initial_probes=np.int64(12))
+    assert type(c.lambda_b) is float and c.lambda_b == 0.5
+    assert type(c.n_initial_probes) is int and c.n_initial_probes == 12
+    for name, value in (("n_initial_probes", np.float64(10.0)), ("u_max_mm", np.bool_(True))):
+        with pytest.raises(ValueError, match=name):
+            CadetConfig(**{name: value})

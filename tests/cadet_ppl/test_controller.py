@@ -242,7 +242,7 @@ def test_release_test_conditions():
 def test_recheck_conditions():
     """recheck_cycles: a probe pair after that many still task cycles, once the trial
     has read Coupled, while a confident Decoupled belief holds the MPC still away
-    from p_d; off by default and in the paper's configuration."""
+    from p_d; 20 cycles by default, off (0) in the paper's configuration."""
     assert CadetConfig().recheck_cycles == 20 and CadetConfig.paper().recheck_cycles == 0
     assert not _blocked_controller(recheck_cycles=0)._recheck_due()
     ctrl = _blocked_controller(recheck_cycles=3)
@@ -289,6 +289,36 @@ def test_probe_resets_settlement_option(resets):
         assert probe().kind == "probe"
         assert ctrl.settlement.count == (0 if resets else 7)
     assert CadetConfig.paper().probe_resets_settlement is False
+
+
+def _warmed_up(**cfg):
+    """A controller past its N_0 initial probes on a coupled linear plant."""
+    plant = LinearPlant("coupled", 10006)
+    obs, _ = plant.reset_plant(10006)
+    ctrl = CadetController(CFG.replace(**cfg), n_g=12, n_p=8, m=2, p_desired=plant.desired_target)
+    for _ in range(11):
+        obs, _ = plant.apply(ctrl.step(obs).u)
+    assert ctrl.q_n == 1 and ctrl.belief.map_mode() == 1
+    return ctrl, obs
+
+
+def test_recheck_bookkeeping():
+    """A confident Coupled belief resets the doubling; the pair's second half comes
+    before anything else, Algorithm 1's probes included; only still task cycles
+    count towards the wait."""
+    ctrl, obs = _warmed_up()
+    ctrl._recheck_round = 3
+    ctrl.step(obs)
+    assert ctrl._recheck_round == 0
+    back = np.array([1.5, -2.0])
+    ctrl._recheck_return = back.copy()
+    ctrl.belief.reset()  # an open belief: Algorithm 1 would probe now
+    cmd = ctrl.step(obs)
+    assert cmd.diagnostics["status"] == "recheck" and ctrl._recheck_return is None
+    np.testing.assert_array_equal(cmd.u, back)
+    ctrl._still_cycles = 5
+    ctrl.settlement.count = ctrl.settlement.n_cycles  # settled: the next cycle holds
+    assert ctrl.step(obs).kind == "hold" and ctrl._still_cycles == 0
 
 
 def _lost_and_restored(recheck_cycles, seed=10005, lost=(11, 40)):
