@@ -197,6 +197,10 @@ class CadetConfig:
     control cycles with no probe among them. Departure (the default): Algorithm
     1 changes n_s only on its MPC cycles (False), so there a probe between two
     runs of quiet MPC cycles joins them."""
+    sigma_n_unbiased: bool = False
+    """Σ_n from the residual scatter divided by N − m − 1 instead of N (see
+    :func:`cadet_ppl.proxy_response.fit_proxy_response`). Option, off: the
+    paper's "empirical covariance" is the default."""
     recheck_cycles: int = 20
     """Re-check probes (cycles; 0 is off, Algorithm 1). Once the belief has been
     confidently Coupled in this trial (H(b) ≤ H_th, MAP Coupled), while it is
@@ -412,7 +416,7 @@ def _check_config(c: CadetConfig) -> None:
         not isinstance(mp, int) or isinstance(mp, bool) or not 1 <= mp <= c.jacobian_window
     ):
         raise bad("jacobian_min_pairs", "None or an integer in [1, jacobian_window]")
-    for name in ("excite_coupling", "probe_resets_settlement"):
+    for name in ("excite_coupling", "probe_resets_settlement", "sigma_n_unbiased"):
         if not isinstance(getattr(c, name), bool):
             raise bad(name, "true or false")
     if c.control_weight_scale not in ("absolute", "jacobian"):

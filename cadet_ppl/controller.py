@@ -478,7 +478,9 @@ class CadetController:
         us = np.array([b[0] for b in self.buffer])
         dgs = np.array([b[1] for b in self.buffer])
         try:
-            proxy = fit_proxy_response(us, dgs, self.config.lambda_b)
+            proxy = fit_proxy_response(
+                us, dgs, self.config.lambda_b, unbiased=self.config.sigma_n_unbiased
+            )
         except ValueError as exc:
             # Not in the paper: an unusable buffer (e.g. a feature jump) is
             # discarded and the initial probing phase starts again.

@@ -120,6 +120,7 @@ def fit_proxy_response(
     *,
     shrinkage: float | None = None,
     variance_floor: float = DEFAULT_VARIANCE_FLOOR_MM2,
+    unbiased: bool = False,
 ) -> ProxyResponse:
     """Fit P_n (and so P_stiff) from buffered pairs (§IV-C).
 
@@ -130,6 +131,10 @@ def fit_proxy_response(
         shrinkage: Ledoit–Wolf intensity towards the diagonal; ``None`` estimates
             it from the data, 0 keeps the empirical covariance (the paper).
         variance_floor: lower bound on Σ_n's eigenvalues (mm²); 0 disables it.
+        unbiased: divide the residuals' scatter by N − m − 1 (the degrees of
+            freedom left after the m-parameter fit and the mean) instead of N:
+            the empirical covariance (False, the paper's words) is biased low by
+            (N − m − 1)/N, ≈ 0.7 at N_0 = 10, m = 2. Before shrinkage and floor.
 
     Raises:
         ValueError: too few pairs (N < m + 1), rank-deficient actions, NaN/inf,
@@ -144,8 +149,9 @@ def fit_proxy_response(
     if not (np.all(np.isfinite(u)) and np.all(np.isfinite(dg))):
         raise ValueError("u/dg: expected finite values (got NaN or inf)")
     n, m = u.shape
-    if n < m + 1:
-        raise ValueError(f"u: too few pairs ({n}); need at least m + 1 = {m + 1}")
+    if n < m + 1 + int(unbiased):
+        need = m + 1 + int(unbiased)
+        raise ValueError(f"u: too few pairs ({n}); need at least {need}")
     if np.linalg.matrix_rank(u) < m:
         raise ValueError(f"u: actions are rank-deficient (rank < m = {m}); probe more directions")
     if not (0.0 < lambda_b < 1.0):
@@ -165,6 +171,8 @@ def fit_proxy_response(
         S0 = X.T @ X / n
         S = (1.0 - shrinkage) * S0 + shrinkage * np.diag(np.diag(S0))
         intensity = float(shrinkage)
+    if unbiased:
+        S = S * (n / (n - m - 1))
     S = 0.5 * (S + S.T)
     if variance_floor > 0:
         w, V = np.linalg.eigh(S)

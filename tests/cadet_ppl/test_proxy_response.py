@@ -33,6 +33,28 @@ def test_least_squares_recovers_A_and_noise_with_many_pairs():
     np.testing.assert_allclose(fit.Sigma_n, 0.09 * np.eye(4), atol=0.01)
 
 
+def test_unbiased_sigma_n_removes_the_small_sample_bias():
+    """With N_0 = 10 opposite-pair probes (as the controller's) and m = 2 the
+    empirical Σ_n averages (N − m − 1)/N = 0.7 of the true covariance; the
+    unbiased option averages 1."""
+    rng = np.random.default_rng(2)
+    A = rng.normal(size=(3, 2))
+    diag = {False: [], True: []}
+    for _ in range(3000):
+        d = probes(rng, 5, 2)
+        u = np.concatenate([d, -d])
+        dg = u @ A.T + 0.3 * rng.normal(size=(10, 3))
+        for unbiased in diag:
+            fit = fit_proxy_response(
+                u, dg, 0.4, shrinkage=0.0, variance_floor=0.0, unbiased=unbiased
+            )
+            diag[unbiased].append(np.diag(fit.Sigma_n).mean() / 0.09)
+    assert np.mean(diag[False]) == pytest.approx(0.7, abs=0.02)
+    assert np.mean(diag[True]) == pytest.approx(1.0, abs=0.03)
+    with pytest.raises(ValueError, match="too few pairs"):
+        fit_proxy_response(probes(rng, 3, 2), np.zeros((3, 3)), 0.4, unbiased=True)
+
+
 def test_shrinkage_makes_sigma_positive_definite_when_ng_exceeds_n0():
     rng = np.random.default_rng(2)
     n_g, N0 = 24, 10
