@@ -37,6 +37,8 @@ def test_help_does_not_import_torch():
         (["eval", "modes", "--seed-offset", "-5"], "--seed-offset"),
         (["dvrk", "run", "--config", "nope.toml", "--seed", "-1"], "--seed"),
         (["dvrk", "fake", "--seed", "-1"], "--seed"),
+        (["dvrk", "run", "--config", "nope.toml", "--cycles", "0"], "--cycles"),
+        (["dvrk", "run", "--config", "nope.toml", "--print-every", "-1"], "--print-every"),
         (["bench", "mpc", "--samples", "0"], "--samples"),
         (["bench", "mpc", "--quick", "--samples", "-2"], "--samples"),
     ],

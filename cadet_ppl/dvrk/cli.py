@@ -141,10 +141,13 @@ def run_main(argv: list[str]) -> int:
     ap.add_argument("--controller", choices=("cadet", "proportional", "hold"), default="cadet")
     ap.add_argument("--cycles", type=int, default=400, help="maximum control cycles")
     ap.add_argument("--seed", type=int, default=0, help="trial seed, >= 0 (default 0)")
-    ap.add_argument("--print-every", type=int, default=10)
+    ap.add_argument("--print-every", type=int, default=10, help="cycles between prints (0: none)")
     args = ap.parse_args(argv)
-    if args.seed < 0:
-        raise ValueError(f"--seed={args.seed}: expected an integer >= 0")
+    for flag, value, lo in (("--seed", args.seed, 0), ("--cycles", args.cycles, 1)):
+        if value < lo:
+            raise ValueError(f"{flag}={value}: expected an integer >= {lo}")
+    if args.print_every < 0:
+        raise ValueError(f"--print-every={args.print_every}: expected an integer >= 0")
     config, controller_table = _load(args.config)
     with open_dvrk_session(config) as session:
         plant = session.plant
