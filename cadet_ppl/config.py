@@ -390,8 +390,7 @@ def _check_config(c: CadetConfig) -> None:
         v = getattr(c, name)
         if not isinstance(v, int) or isinstance(v, bool) or v < 1:
             raise bad(name, "an integer >= 1")
-    rc = c.recheck_cycles
-    if not isinstance(rc, int) or isinstance(rc, bool) or rc < 0:
+    if c.recheck_cycles < 0:  # its type: _check_types
         raise bad("recheck_cycles", "an integer >= 0 (0: off)")
     if not (0.0 < c.lambda_b < 1.0):
         raise bad("lambda_b", "a number in the open interval (0, 1)")
@@ -416,9 +415,6 @@ def _check_config(c: CadetConfig) -> None:
         not isinstance(mp, int) or isinstance(mp, bool) or not 1 <= mp <= c.jacobian_window
     ):
         raise bad("jacobian_min_pairs", "None or an integer in [1, jacobian_window]")
-    for name in ("excite_coupling", "probe_resets_settlement", "sigma_n_unbiased"):
-        if not isinstance(getattr(c, name), bool):
-            raise bad(name, "true or false")
     if c.control_weight_scale not in ("absolute", "jacobian"):
         raise bad("control_weight_scale", "'absolute' or 'jacobian'")
     if c.coupled_evidence not in ("gp", "sequential"):

@@ -300,7 +300,7 @@ class CadetController:
         self.n_lost = 0
         self._e_t = float(shape_error(p, self.p_desired))
         if self._prev is not None:
-            u_resp = self._response_action(obs)
+            u_resp = self._response_action(offset)
             if u_resp is not None:
                 self._digest(
                     u_resp,
@@ -308,9 +308,7 @@ class CadetController:
                     p - self._prev.target_features,
                     self._prev.proxy_features,
                 )
-        self._prev = Observation(
-            g.copy(), p.copy(), obs.time_s, np.asarray(obs.grasp_offset_mm, dtype=float).copy()
-        )
+        self._prev = Observation(g.copy(), p.copy(), obs.time_s, offset.copy())
         self._prev_cycle = self.cycle
         if self.q_n > 0 and self.belief.map_mode() == 1:
             if self.belief.entropy() <= self.config.entropy_threshold:
@@ -322,26 +320,26 @@ class CadetController:
         elif self._recheck_return is not None:
             cmd = self._probe_back(p)
         elif self.belief.entropy() > self.config.entropy_threshold and self.config.policy != "none":
-            cmd = self._probe(g, p, obs.grasp_offset_mm)
+            cmd = self._probe(g, p, offset)
         elif self._recheck_due():
             self.rechecks += 1
             self._recheck_round += 1
-            cmd = self._probe(g, p, obs.grasp_offset_mm, status="recheck")
+            cmd = self._probe(g, p, offset, recheck=True)
             self._recheck_return = -cmd.u
         else:
             M0 = self._control_jacobian(g)
             v = self._excitation_direction(M0) if self.config.excite_coupling else None
             if v is None:
-                cmd = self._task(M0, p, obs.grasp_offset_mm)
+                cmd = self._task(M0, p, offset)
             else:
-                cmd = self._excite(v, p, obs.grasp_offset_mm)
+                cmd = self._excite(v, p, offset)
         self._last_u = cmd.u.copy()
         still = cmd.kind == KIND_TASK and np.linalg.norm(cmd.u) <= self.config.settle_command_mm
         self._still_cycles = self._still_cycles + 1 if still else 0
         return cmd
 
     # ------------------------------------------------------------ observation
-    def _response_action(self, obs: Observation) -> Array | None:
+    def _response_action(self, offset: Array) -> Array | None:
         """The action the response 𝒴_{t−1} answers (u in eqs. L=0–L=2).
 
         ``response_action = "commanded"`` is the paper's literal u_{t−1}.
@@ -354,11 +352,7 @@ class CadetController:
         """
         if self.config.response_action == "commanded" or self._prev is None:
             return self._last_u
-        off = np.asarray(obs.grasp_offset_mm, dtype=float)
-        prev = self._prev.grasp_offset_mm
-        if off.shape != (self.m,) or not np.all(np.isfinite(off)):
-            return self._last_u
-        applied = off - prev
+        applied = offset - self._prev.grasp_offset_mm  # both checked finite by step
         if np.linalg.norm(applied) < 1e-9 < np.linalg.norm(self._last_u):
             return None
         return applied
@@ -611,8 +605,7 @@ class CadetController:
         else:
             u = self.config.probe_magnitude_mm * v
             self._excite_pending = None
-        if self.config.probe_resets_settlement:
-            self.settlement.reset()
+        self._probe_cycle()
         self.excitations += 1
         return self._emit(u, KIND_PROBE, p, status="excite")
 
@@ -632,8 +625,17 @@ class CadetController:
         gain2 = float(np.linalg.norm(M0, 2) ** 2) if M0.size and np.all(np.isfinite(M0)) else 0.0
         return r * max(gain2, EFFORT_GAIN_FLOOR)
 
-    def _probe(self, g: Array, p: Array, offset: Array, *, status: str = "") -> Command:
-        """Information-guided probe ⟂ the task direction (eq. eig_action)."""
+    def _probe_cycle(self) -> None:
+        """Every probe cycle: it restarts n_s unless ``probe_resets_settlement`` is off."""
+        if self.config.probe_resets_settlement:
+            self.settlement.reset()
+
+    def _probe(self, g: Array, p: Array, offset: Array, *, recheck: bool = False) -> Command:
+        """Information-guided probe ⟂ the task direction (eq. eig_action).
+
+        ``recheck``: the first half of a re-check pair (counted in ``rechecks``,
+        not in the mode ``probes``).
+        """
         assert self.prober is not None
         M, _ = self._task_jacobian(self._control_jacobian(g))
         grad = M.T @ (self.p_desired - p)
@@ -645,18 +647,17 @@ class CadetController:
         # under the linear response model, opposite displacement)
         if np.any(np.abs(np.asarray(offset) + u) > self.workspace):
             u = -u
-        if self.config.probe_resets_settlement:
-            self.settlement.reset()  # a probe cycle breaks the consecutive run
-        if not status:  # a mode probe (re-checks are counted as ``rechecks``)
+        self._probe_cycle()
+        if not recheck:
             self.probes += 1
-        return self._emit(u, KIND_PROBE, p, status=status or self.config.policy, score=choice.score)
+        status = "recheck" if recheck else self.config.policy
+        return self._emit(u, KIND_PROBE, p, status=status, score=choice.score)
 
     def _probe_back(self, p: Array) -> Command:
         """The second half of a re-check pair: back by the first half's δu."""
         assert self._recheck_return is not None
         u, self._recheck_return = self._recheck_return, None
-        if self.config.probe_resets_settlement:
-            self.settlement.reset()
+        self._probe_cycle()
         return self._emit(u, KIND_PROBE, p, status="recheck")
 
     def _task(self, M0: Array, p: Array, offset: Array) -> Command:

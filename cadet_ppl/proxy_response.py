@@ -137,7 +137,8 @@ def fit_proxy_response(
             (N − m − 1)/N, ≈ 0.7 at N_0 = 10, m = 2. Before shrinkage and floor.
 
     Raises:
-        ValueError: too few pairs (N < m + 1), rank-deficient actions, NaN/inf,
+        ValueError: too few pairs (N < m + 1, or m + 2 when ``unbiased``),
+            rank-deficient actions, NaN/inf,
             mismatched shapes, λ_b outside (0, 1), or a singular Σ_n with no floor.
     """
     u = np.asarray(u, dtype=float)
@@ -149,8 +150,8 @@ def fit_proxy_response(
     if not (np.all(np.isfinite(u)) and np.all(np.isfinite(dg))):
         raise ValueError("u/dg: expected finite values (got NaN or inf)")
     n, m = u.shape
-    if n < m + 1 + int(unbiased):
-        need = m + 1 + int(unbiased)
+    need = m + 1 + int(unbiased)  # residual degrees of freedom >= 1
+    if n < need:
         raise ValueError(f"u: too few pairs ({n}); need at least {need}")
     if np.linalg.matrix_rank(u) < m:
         raise ValueError(f"u: actions are rank-deficient (rank < m = {m}); probe more directions")

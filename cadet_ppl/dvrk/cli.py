@@ -56,8 +56,9 @@ def fake_main(argv: list[str]) -> int:
     ap.add_argument("--ready", action="store_true", help="start ENABLED and homed")
     ap.add_argument("--duration", type=float, default=0.0, help="stop after S s (0: never)")
     args = ap.parse_args(argv)
-    if args.seed < 0:
-        raise ValueError(f"--seed={args.seed}: expected an integer >= 0")
+    from cadet_ppl.experiments.manipulation import check_int
+
+    check_int("--seed", args.seed, 0)
     network = NetworkConditions(args.latency_s, args.loss, args.reorder)
     with FakeSocketStreamer(
         args.arm,
@@ -143,11 +144,11 @@ def run_main(argv: list[str]) -> int:
     ap.add_argument("--seed", type=int, default=0, help="trial seed, >= 0 (default 0)")
     ap.add_argument("--print-every", type=int, default=10, help="cycles between prints (0: none)")
     args = ap.parse_args(argv)
-    for flag, value, lo in (("--seed", args.seed, 0), ("--cycles", args.cycles, 1)):
-        if value < lo:
-            raise ValueError(f"{flag}={value}: expected an integer >= {lo}")
-    if args.print_every < 0:
-        raise ValueError(f"--print-every={args.print_every}: expected an integer >= 0")
+    from cadet_ppl.experiments.manipulation import check_int
+
+    check_int("--seed", args.seed, 0)
+    check_int("--cycles", args.cycles, 1)
+    check_int("--print-every", args.print_every, 0)
     config, controller_table = _load(args.config)
     with open_dvrk_session(config) as session:
         plant = session.plant
