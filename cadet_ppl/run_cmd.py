@@ -208,7 +208,7 @@ def main(argv: list[str]) -> int:
     viewer = LiveViewer(
         host=args.host,
         port=args.port,
-        scenarios=current_first(spec.scenario, ("pancreas", "pancreas_hard", "mesentery")),
+        scenarios=current_first(spec.scenario, scenario_names()),
         modes=current_first(spec.mode, MODE_CHOICES),
         policies=current_first(cfg.policy, POLICIES),
     )

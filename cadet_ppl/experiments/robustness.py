@@ -184,7 +184,7 @@ def reidentified_after(
 
 
 def switch_metrics(
-    results: list[dict[str, Any]], kind: str, event_time: float, period: float
+    results: list[dict[str, Any]], kind: str, event_time: float
 ) -> dict[str, Any]:
     """Re-identification times of one switch condition."""
     delays: list[float | None] = []
@@ -343,7 +343,7 @@ def switches(args: argparse.Namespace, base: CadetConfig, out: Path) -> dict[str
                 "transition_epsilon": cfg.transition_epsilon,
                 "release_motion_mm": cfg.release_motion_mm,
                 "event_time_s": t_event,
-                **switch_metrics(res, kind, t_event, 0.1),
+                **switch_metrics(res, kind, t_event),
             }
     return table
 

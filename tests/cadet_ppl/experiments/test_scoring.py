@@ -237,7 +237,7 @@ def test_adhesion_failure_reidentification_rate_and_time():
         _curve("CCCCCCDD"),
         _curve("CC"),
     ]
-    m = switch_metrics(results, "adhesion_failure", 0.3, 0.1)
+    m = switch_metrics(results, "adhesion_failure", 0.3)
     assert (m["trials"], m["events"]) == (4, 3)
     assert m["reidentified"] == pytest.approx(2 / 3)
     assert m["reidentify_time_s"] == pytest.approx(
@@ -256,7 +256,7 @@ def test_obstacle_reidentification_from_engagement_and_release():
         _curve("CBBBBBBB", "01110000"),
         _curve("CBBBCCC", "0111000"),
     ]
-    m = switch_metrics(results, "obstacle", 0.0, 0.1)
+    m = switch_metrics(results, "obstacle", 0.0)
     assert (m["trials"], m["events"]) == (5, 4)
     assert m["reidentified"] == pytest.approx(3 / 4)
     assert m["reidentify_time_s"] == pytest.approx(
@@ -271,8 +271,8 @@ def test_obstacle_reidentification_from_engagement_and_release():
 
 def test_switch_without_any_event_has_no_rates():
     """No trial reaches the event: no rate, no time."""
-    m = switch_metrics([_curve("CCC"), _curve("CC")], "adhesion_failure", 1.0, 0.1)
+    m = switch_metrics([_curve("CCC"), _curve("CC")], "adhesion_failure", 1.0)
     assert (m["trials"], m["events"], m["reidentified"]) == (2, 0, None)
     assert m["reidentify_time_s"]["n"] == 0
-    o = switch_metrics([_curve("CCC", "000")], "obstacle", 0.0, 0.1)
+    o = switch_metrics([_curve("CCC", "000")], "obstacle", 0.0)
     assert (o["events"], o["reidentified"], o["releases"]) == (0, None, 0)
