@@ -425,6 +425,20 @@ class CadetController:
             return False
         return self.belief.map_mode() == 0 and self._e_t > c.settle_error_mm
 
+    @property
+    def cycles_to_recheck(self) -> int | None:
+        """Still cycles until the armed re-check fires (0: on the next cycle); None unarmed.
+
+        Counted from the next call of :meth:`step`, assuming the robot keeps
+        standing still (a moving robot restarts the count). The runner's early
+        stop uses it: a re-check that cannot come before the cycle limit does
+        not keep a quiescent trial going.
+        """
+        if not self.recheck_armed:
+            return None
+        due = self.config.recheck_cycles << self._recheck_round
+        return max(0, due - self._still_cycles)
+
     def _recheck_due(self) -> bool:
         """The re-check probe (``recheck_cycles``; a departure, 0 = off) is due.
 

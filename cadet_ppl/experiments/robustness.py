@@ -183,9 +183,7 @@ def reidentified_after(
     return None
 
 
-def switch_metrics(
-    results: list[dict[str, Any]], kind: str, event_time: float
-) -> dict[str, Any]:
+def switch_metrics(results: list[dict[str, Any]], kind: str, event_time: float) -> dict[str, Any]:
     """Re-identification times of one switch condition."""
     delays: list[float | None] = []
     rel_delays: list[float | None] = []

@@ -5,10 +5,10 @@ plant's ground truth (``info``); the controller itself never does.
 
 Early stop (one rule for every controller and variant, documented in the
 README): a trial ends when the controller holds after settling, or when it is
-*quiescent* — for N_s consecutive cycles the belief entropy is below H_th and
-the command norm at most ε_u, no re-check probe is armed (``recheck_cycles``),
-and over those cycles the shape error fell by no more than ε_u — or at
-``max_cycles``. Quiescence only cuts cycles in which nothing changes;
+*quiescent* — for N_s consecutive cycles the belief entropy is below H_th,
+the command norm at most ε_u and no re-check probe (``recheck_cycles``) due
+before the cycle limit, and over those cycles the shape error fell by no more
+than ε_u — or at ``max_cycles``. Quiescence only cuts cycles in which nothing changes;
 ``early_stop=False`` runs to the limit.
 """
 
@@ -158,7 +158,7 @@ def run_trial(
     quiet = 0
     errors: list[float] = []
     initial_error = None
-    for _ in range(limit):
+    for k in range(limit):
         cmd = ctrl.step(obs)
         d = cmd.diagnostics
         if initial_error is None:
@@ -194,7 +194,7 @@ def run_trial(
             calm = (
                 d["entropy"] < cfg.entropy_threshold
                 and float(np.linalg.norm(cmd.u)) <= cfg.settle_command_mm
-                and not getattr(ctrl, "recheck_armed", False)
+                and not _recheck_in_time(ctrl, limit - k - 1)
             )
             quiet = quiet + 1 if calm else 0
             errors.append(float(d["error"]))
@@ -204,6 +204,17 @@ def run_trial(
                 break
     summary = summarise(spec, rec, ctrl, initial_error, time.perf_counter() - t_wall, plant)
     return summary, rec
+
+
+def _recheck_in_time(ctrl: Any, steps_left: int) -> bool:
+    """True when the controller's armed re-check probe can still come in ``steps_left`` steps.
+
+    Part of the quiescence early stop (CADeT's ``recheck_cycles``; controllers
+    without re-checks never have one): a re-check that is due only after the
+    cycle limit would leave the rest of the trial as still as it is now.
+    """
+    wait = getattr(ctrl, "cycles_to_recheck", None)
+    return wait is not None and wait < steps_left
 
 
 def _still_converging(errors: list[float], window: int, eps_mm: float) -> bool:

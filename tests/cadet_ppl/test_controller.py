@@ -1,5 +1,7 @@
 """Algorithm 1 on a linear plant that follows the SCM's premises (fast, no simulator)."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -366,14 +368,36 @@ class _LostPlant(LinearPlant):
 @pytest.mark.parametrize("recheck", [0, 10])
 def test_early_stop_waits_for_an_armed_recheck(recheck):
     """The runner's quiescence stop cuts a trial only when the controller will not
-    act again on its own: an armed re-check keeps the trial running."""
+    act again on its own: an armed re-check keeps the trial running until the
+    last one that fits before the cycle limit, and nothing is cut that a full-length
+    run would have done."""
     cfg = CFG.replace(recheck_cycles=recheck, settle_error_mm=1.0)
     spec = TrialSpec(mode="coupled", seed=10005, config=cfg, max_cycles=120)
     summary, _ = run_trial(spec, plant=_LostPlant("coupled", 10005))
+    full, _ = run_trial(
+        dataclasses.replace(spec, early_stop=False), plant=_LostPlant("coupled", 10005)
+    )
+    assert full["cycles"] == 120 and summary["rechecks"] == full["rechecks"]
     if recheck:
-        assert summary["cycles"] == 120 and summary["rechecks"] >= 2
+        # re-checks after 10, 20 and 40 still cycles; the next (80) cannot come in time
+        assert summary["rechecks"] == 3 and 100 < summary["cycles"] < 120
     else:
         assert summary["cycles"] < 60 and summary["rechecks"] == 0
+
+
+def test_cycles_to_recheck():
+    """The still cycles left before the armed re-check; None when none is armed."""
+    ctrl = _blocked_controller(recheck_cycles=3)
+    ctrl._coupled_seen, ctrl._e_t = True, 10.0
+    assert ctrl.cycles_to_recheck is None  # Blocked MAP: not armed
+    ctrl.belief.update_log_likelihoods([60.0, 0.0, 0.0])
+    assert ctrl.cycles_to_recheck == 3
+    ctrl._still_cycles = 2
+    assert ctrl.cycles_to_recheck == 1
+    ctrl._recheck_round, ctrl._still_cycles = 2, 5  # the wait doubles: 3 · 2² = 12
+    assert ctrl.cycles_to_recheck == 7
+    ctrl._still_cycles = 40
+    assert ctrl.cycles_to_recheck == 0
 
 
 @pytest.mark.parametrize("variant", ["full", "direct_gp_update"])
