@@ -8,7 +8,11 @@ microseconds instead of a full constrained solve:
    if it satisfies every bound (to ``SCREEN_TOL_MM``) it is the constrained optimum;
 1. else ``qrqp`` on the QP with the command box only; if that solution satisfies the
    workspace and strain rows it is the optimum (a relaxation's optimum that is feasible);
-2. else ``qrqp`` on the full QP.
+2. else the full QP: ``qrqp`` without strain rows; with them (n_g > 0) the
+   interior-point method of :mod:`ocp.ipm`: on seeded instances of five sizes the
+   active-set ``qrqp`` failed on 4–12 of every 20 constrained strain instances
+   (degenerate vertices: n_g > m rows per step, whatever the formulation), the
+   interior-point method on none of the 300 (KKT residual ≤ 1e-8).
 
 Only the branch taken is evaluated (CasADi's short-circuit ``if_else``). Outputs:
 ``u`` (m, T) column-major, i.e. ``u_0, u_1, ...`` contiguous, ``kkt_residual`` (the
@@ -21,6 +25,7 @@ from __future__ import annotations
 
 import ctypes
 import hashlib
+import math
 import os
 import shutil
 import subprocess
@@ -38,6 +43,7 @@ from ocp.casadi_model import (
     symbolic_qp,
     unconstrained_solution,
 )
+from ocp.ipm import interior_point_qp
 from ocp.problem import MPCProblem, parameter_size
 
 __all__ = [
@@ -85,11 +91,28 @@ def build_function(n_p: int, m: int, horizon: int, n_g: int = 0) -> ca.Function:
     lx, la = ca.SX.sym("lx", nx), ca.SX.sym("la", na)
     kkt = ca.Function("kkt", [qp.p, x, lx, la], [kkt_residual(qp, x, lx, la)])
     qp_box = ca.conic("qp_box", "qrqp", {"h": qp.H.sparsity(), "a": ca.Sparsity(0, nx)}, _QRQP_OPTS)
-    qp_full = ca.conic("qp_full", "qrqp", {"h": qp.H.sparsity(), "a": qp.A.sparsity()}, _QRQP_OPTS)
-
-    H, f, A, lba, uba, lbx, ubx = full_data(P)
-    s2 = qp_full(h=H, g=f, a=A, lba=lba, uba=uba, lbx=lbx, ubx=ubx)
-    out2 = ca.vertcat(s2["x"], s2["lam_x"], s2["lam_a"], 2)
+    if n_g:
+        # qrqp stalls at the degenerate vertices of the strain rows: ocp.ipm
+        rows = ca.Function(
+            "full_rows",
+            [qp.p],
+            [
+                qp.H,
+                qp.f,
+                ca.vertcat(ca.SX.eye(nx), qp.A),
+                ca.vertcat(qp.lbx, qp.lba),
+                ca.vertcat(qp.ubx, qp.uba),
+            ],
+        )
+        x2, lam2 = interior_point_qp(*rows(P))
+        out2 = ca.vertcat(x2, lam2[:nx], lam2[nx:], 2)
+    else:
+        qp_full = ca.conic(
+            "qp_full", "qrqp", {"h": qp.H.sparsity(), "a": qp.A.sparsity()}, _QRQP_OPTS
+        )
+        H, f, A, lba, uba, lbx, ubx = full_data(P)
+        s2 = qp_full(h=H, g=f, a=A, lba=lba, uba=uba, lbx=lbx, ubx=ubx)
+        out2 = ca.vertcat(s2["x"], s2["lam_x"], s2["lam_a"], 2)
     Hb, fb, lbxb, ubxb = box_data(P)
     s1 = qp_box(h=Hb, g=fb, lbx=lbxb, ubx=ubxb)
     out1 = ca.vertcat(s1["x"], s1["lam_x"], ca.MX.zeros(na), 1)
@@ -154,6 +177,7 @@ def build_library(n_p: int, m: int, horizon: int, n_g: int = 0, root: Path | Non
     """Generate, compile (unless cached) and return the shared library for this size."""
     fn = build_function(n_p, m, horizon, n_g)
     root = cache_dir() if root is None else Path(root)
+    root.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=root) as tmp:
         src, hdr = generate_c(fn, Path(tmp))
         salt = (" ".join(CFLAGS) + str(getattr(ca, "__version__", ""))).encode()
@@ -178,6 +202,7 @@ class CompiledMPC:
         fn = getattr(self._lib, FUNCTION_NAME)
         work = getattr(self._lib, f"{FUNCTION_NAME}_work")
         i64 = ctypes.c_longlong
+        self._check_sizes(i64)
         sizes = [i64() for _ in range(4)]
         work(*[ctypes.byref(s) for s in sizes])
         n_arg, n_res, n_iw, n_w = (int(s.value) for s in sizes)
@@ -216,10 +241,41 @@ class CompiledMPC:
             self._mem,
         )
 
+    def _check_sizes(self, i64: type[ctypes.c_longlong]) -> None:
+        """Refuse a library generated for other sizes (it would read and write past the buffers)."""
+        lib, name = self._lib, FUNCTION_NAME
+        getattr(lib, f"{name}_n_in").restype = i64
+        getattr(lib, f"{name}_n_out").restype = i64
+        sparsity_in = getattr(lib, f"{name}_sparsity_in")
+        sparsity_out = getattr(lib, f"{name}_sparsity_out")
+        for f in (sparsity_in, sparsity_out):
+            f.restype, f.argtypes = ctypes.POINTER(i64), [i64]
+        expected_in = [shape for _, shape, _ in input_layout(self.n_p, self.m, self.n_g)]
+        expected_out = [(self.m, self.horizon), (1, 1), (1, 1)]
+        got_in = [tuple(sparsity_in(i)[:2]) for i in range(getattr(lib, f"{name}_n_in")())]
+        got_out = [tuple(sparsity_out(i)[:2]) for i in range(getattr(lib, f"{name}_n_out")())]
+        if got_in != [tuple(x) for x in expected_in] or got_out != expected_out:
+            raise ValueError(
+                f"CompiledMPC: {self.library} was not generated for n_p={self.n_p}, m={self.m}, "
+                f"horizon={self.horizon}, n_g={self.n_g} (its inputs {got_in}, outputs {got_out})"
+            )
+
     def __call__(self, params: np.ndarray) -> tuple[int, np.ndarray, float, int]:
-        """Solve for the flat parameter vector; ``(return code, u (T, m), kkt, tier)``."""
+        """Solve for the flat parameter vector; ``(return code, u (T, m), kkt, tier)``.
+
+        A non-zero return code means a qrqp call failed: ``u`` is then NaN, the KKT
+        residual NaN and the tier -1 (the library leaves its output buffers as they
+        were, i.e. the previous call's answer, which is not returned).
+        """
+        params = np.asarray(params, dtype=float)
+        if params.shape != self.params.shape:
+            raise ValueError(
+                f"CompiledMPC: params must have shape {self.params.shape}, got {params.shape}"
+            )
         self.params[:] = params
         rc = self._call(*self._call_args)
+        if rc != 0:
+            return rc, np.full((self.horizon, self.m), np.nan), math.nan, -1
         return rc, self.u.reshape(self.horizon, self.m).copy(), float(self.aux[0]), int(self.aux[1])
 
 
@@ -252,6 +308,6 @@ class CodegenBackend:
 
     def solve_raw(self, problem: MPCProblem, params: np.ndarray) -> tuple[np.ndarray, bool, str]:
         rc, u, kkt, tier = self.compiled(problem.n_g)(params)
-        if rc != 0:  # a qrqp call failed (e.g. max_iter on a degenerate QP); outputs unset
-            return np.full_like(u, np.nan), False, f"generated qrqp failed (return code {rc})"
+        if rc != 0:  # a qrqp call failed (u is NaN); the chain's next stage answers
+            return u, False, f"generated qrqp failed (return code {rc})"
         return u, bool(kkt <= KKT_TOL), f"tier {tier}, kkt residual {kkt:.1e}"

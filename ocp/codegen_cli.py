@@ -1,13 +1,17 @@
 """``cadet codegen --out DIR``: the generated C solver of eq. (qp), ready to embed.
 
-Writes ``cadet_mpc.c`` / ``cadet_mpc.h`` (CasADi-generated, qrqp inside),
-``libcadet_mpc.so``, ``README.md`` (inputs and outputs with shapes and units),
-``main.c`` (calls the solver on a fixed instance) and the compiled ``mpc_demo``.
+Writes ``cadet_mpc.c`` / ``cadet_mpc.h`` (CasADi-generated: qrqp inside, and with
+strain rows an interior-point QP solver), ``libcadet_mpc.so``, ``README.md`` (inputs
+and outputs with shapes and units), ``main.c`` (calls the solver on a fixed
+instance) and the compiled ``mpc_demo``.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import sys
+import tempfile
 from pathlib import Path
 
 from cadet_ppl.experiments.report import check_out_path
@@ -44,10 +48,13 @@ Millimetres throughout. Dense inputs, column-major.
 |---|------|-------|---------|
 | 0 | `u` | ({m}, {horizon}), i.e. `u_0, u_1, ...` contiguous | commands (mm per cycle) |
 | 1 | `kkt_residual` | (1, 1) | KKT residual of the answer; accept when <= 1e-6 |
-| 2 | `tier` | (1, 1) | 0 unconstrained closed form, 1 box-only qrqp, 2 full qrqp |
+| 2 | `tier` | (1, 1) | 0 closed form, 1 box-only qrqp, 2 full QP (interior point if n_g > 0) |
 
-The return value is 0 on success and non-zero when a qrqp call failed (outputs unset):
-fall back (the Python planner goes to OSQP, then holds with u = 0).
+The return value is 0 on success and non-zero when a qrqp call failed; an
+interior-point answer that did not converge shows as a KKT residual above 1e-6.
+Either way the outputs are then not an answer (the buffers may still hold the
+previous call's values): fall back (the Python planner goes to OSQP, then holds
+with u = 0).
 
 ## Calling it
 
@@ -67,14 +74,27 @@ The shared library was built with `cc {" ".join(CFLAGS)} {FUNCTION_NAME}.c -lm`.
 
 
 def write_bundle(out: Path, n_p: int = 12, m: int = 2, horizon: int = 10, n_g: int = 0) -> Path:
-    """Write the bundle of the module docstring into ``out``; return ``out``."""
+    """Write the bundle of the module docstring into ``out``; return ``out``.
+
+    The bundle is built in a temporary directory beside ``out`` and moved in only
+    once every file is written and compiled: a failed or interrupted build leaves
+    ``out`` as it was (absent, or with its previous files).
+    """
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    src, _ = generate_c(build_function(n_p, m, horizon, n_g), out)
-    compile_library(src, out / f"lib{FUNCTION_NAME}.so")
-    (out / "README.md").write_text(usage_note(n_p, m, horizon, n_g))
-    write_main(out, demo_problem(n_p, m, n_g), horizon)
-    compile_program(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=out.parent, prefix=f".{out.name}.") as tmp:
+        build = Path(tmp) / "bundle"
+        build.mkdir()
+        src, _ = generate_c(build_function(n_p, m, horizon, n_g), build)
+        compile_library(src, build / f"lib{FUNCTION_NAME}.so")
+        (build / "README.md").write_text(usage_note(n_p, m, horizon, n_g))
+        write_main(build, demo_problem(n_p, m, n_g), horizon)
+        compile_program(build)
+        if out.exists():
+            for f in sorted(build.iterdir()):
+                os.replace(f, out / f.name)
+        else:
+            os.replace(build, out)
     return out
 
 
@@ -95,6 +115,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.n_g < 0:
         parser.error("--n-g must be >= 0")
     check_out_path("--out", args.out)  # ValueError: exit 2 from `cadet codegen`
-    out = write_bundle(args.out, args.n_p, args.m, args.horizon, args.n_g)
+    try:
+        out = write_bundle(args.out, args.n_p, args.m, args.horizon, args.n_g)
+    except RuntimeError as exc:  # no C compiler, or it failed: nothing was written
+        print(f"cadet codegen: error: {exc}", file=sys.stderr)
+        return 1
     print(f"wrote {out}: {FUNCTION_NAME}.c/.h, lib{FUNCTION_NAME}.so, README.md, main.c, mpc_demo")
     return 0

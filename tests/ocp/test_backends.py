@@ -77,9 +77,9 @@ class BackendContract:
             p = random_problem(rng, N_P, M, active=True, n_g=3)
             res = planner.solve(p)
             ref = raw_planners[self.reference].solve(p)
-            if res.backend == "hold":  # only the generated qrqp may fail (degenerate rows)
-                assert self.backend == "codegen" and "qrqp failed" in res.reason
-                continue
+            # every backend answers (the generated C through its interior-point tier:
+            # qrqp failed on about a third of these, at degenerate vertices)
+            assert res.backend == self.backend, res.reason
             assert max_violation(p, res.u_sequence) <= 1e-6
             np.testing.assert_allclose(res.u_sequence, ref.u_sequence, atol=AGREE_MM)
 

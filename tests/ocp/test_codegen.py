@@ -61,3 +61,40 @@ def test_bench_quick_writes_shared_json(tmp_path, codegen_cache, monkeypatch, ca
         assert set(r) >= {"name", "params", "p50_us", "p99_us", "samples"}
         assert r["params"] == {"n_p": 12, "m": 2, "T": 10} and r["p50_us"] > 0
     assert "mpc/codegen_c" in capsys.readouterr().out
+
+
+def test_a_failed_build_leaves_nothing(tmp_path, monkeypatch, capsys):
+    """No compiler (or a failing one): one error line, exit 1, no half-written bundle."""
+    monkeypatch.setenv("CC", "/bin/false")
+    out = tmp_path / "bundle"
+    assert codegen_main(["--out", str(out), "--n-p", "4", "--horizon", "6"]) == 1
+    assert "cadet codegen: error: compiling" in capsys.readouterr().err
+    assert not out.exists() and list(tmp_path.iterdir()) == []
+    existing = tmp_path / "old"
+    existing.mkdir()
+    (existing / "keep.txt").write_text("x")
+    assert codegen_main(["--out", str(existing), "--n-p", "4", "--horizon", "6"]) == 1
+    assert sorted(p.name for p in existing.iterdir()) == ["keep.txt"]
+
+
+def test_compiled_mpc_refuses_other_sizes(tmp_path):
+    """A library generated for other sizes is refused (it would overrun the buffers),
+    and so is a parameter vector of the wrong length; a missing cache root is created."""
+    from ocp.codegen import CompiledMPC
+    from ocp.instances import problem_set
+    from ocp.problem import flat_parameters
+
+    lib = build_library(4, 2, 6, 0, tmp_path / "new" / "cache")
+    with pytest.raises(ValueError, match="not generated for n_p=4, m=2, horizon=5"):
+        CompiledMPC(lib, 4, 2, 5)
+    with pytest.raises(ValueError, match="not generated for n_p=5"):
+        CompiledMPC(lib, 5, 2, 6)
+    solver = CompiledMPC(lib, 4, 2, 6)
+    params = flat_parameters(problem_set(1, 4, 2, seed=0)[0])
+    rc, u, kkt, tier = solver(params)
+    assert rc == 0 and u.shape == (6, 2) and kkt <= 1e-6 and tier in (0, 1, 2)
+    with pytest.raises(ValueError, match="params must have shape"):
+        solver(params[:-1])
+    solver._call = lambda *args: 1  # a failed solve: the buffers still hold the last answer
+    rc, u, kkt, tier = solver(params)
+    assert rc == 1 and np.isnan(u).all() and np.isnan(kkt) and tier == -1

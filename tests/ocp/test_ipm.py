@@ -1,0 +1,96 @@
+"""The interior-point QP solver of the generated C (ocp.ipm), on its own and in the tiers."""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from ocp import make_planner
+from ocp.casadi_model import kkt_residual, symbolic_qp
+from ocp.codegen import build_function
+from ocp.instances import problem_set
+from ocp.ipm import interior_point_qp
+from ocp.problem import flat_parameters
+
+
+def _solver(nx: int, nr: int):
+    H, f = ca.MX.sym("H", nx, nx), ca.MX.sym("f", nx)
+    C, lb, ub = ca.MX.sym("C", nr, nx), ca.MX.sym("lb", nr), ca.MX.sym("ub", nr)
+    x, lam = interior_point_qp(H, f, C, lb, ub)
+    return ca.Function("ipm", [H, f, C, lb, ub], [x, lam])
+
+
+def test_degenerate_vertex_and_equal_bounds():
+    """Four rows through one vertex in 2-D (qrqp's weak spot), and an equality row."""
+    solve = _solver(2, 5)
+    H, f = np.eye(2), np.array([-10.0, -10.0])  # unconstrained optimum (10, 10)
+    C = np.array([[1.0, 0], [0, 1], [1, 1], [1, -1], [2, 1]])
+    lb = np.array([-5.0, -5, -10, -3, -20])
+    ub = np.array([1.0, 1, 2, 0, 3])  # all five upper bounds active at (1, 1)
+    x, lam = (np.array(v).ravel() for v in solve(H, f, C, lb, ub))
+    np.testing.assert_allclose(x, [1.0, 1.0], atol=1e-7)
+    np.testing.assert_allclose(H @ x + f + C.T @ lam, 0.0, atol=1e-6)  # stationarity
+    assert np.all(lam >= -1e-8)  # upper bounds; the multipliers are not unique here
+    lb_eq, ub_eq = lb.copy(), ub.copy()
+    lb_eq[3] = ub_eq[3] = -0.5  # x0 - x1 = -0.5 exactly
+    x, _ = (np.array(v).ravel() for v in solve(H, f, C, lb_eq, ub_eq))
+    assert x[0] - x[1] == pytest.approx(-0.5, abs=1e-7) and np.all(C @ x <= ub_eq + 1e-7)
+
+
+@pytest.mark.parametrize(("n_p", "m", "T", "n_g"), [(12, 2, 10, 3), (8, 3, 10, 5), (4, 2, 6, 6)])
+def test_tier_two_with_strain_rows_matches_ipopt(n_p, m, T, n_g):
+    """The generated function's full-QP tier (uncompiled CasADi, same graph as the C)
+    solves every seeded strain instance to the KKT tolerance and agrees with IPOPT."""
+    fn = build_function(n_p, m, T, n_g)
+    ipopt = make_planner("ipopt", n_p, m, T, fallback=False, time_budget_s=None)
+    qp = symbolic_qp(n_p, m, T, n_g)
+    assert qp.A.shape[0] == T * (m + n_g)
+    tiers = []
+    for p in problem_set(30, n_p, m, seed=3, n_g=n_g):
+        u, kkt, tier = fn.call(_split(flat_parameters(p), n_p, m, n_g))
+        tiers.append(int(tier))
+        assert float(kkt) <= 1e-6
+        ref = ipopt.solve(p)
+        assert ref.backend == "ipopt"
+        np.testing.assert_allclose(np.array(u).T, ref.u_sequence, atol=1e-5)
+    assert 2 in tiers  # the interior-point tier was exercised
+
+
+def _split(params, n_p, m, n_g):
+    from ocp.casadi_model import input_layout
+
+    out, k = [], 0
+    for _, (r, c), _ in input_layout(n_p, m, n_g):
+        out.append(ca.DM(params[k : k + r * c]).reshape((r, c)))
+        k += r * c
+    return out
+
+
+def test_kkt_of_the_answer_is_checked():
+    """An answer that has not converged is not hidden: with one iteration the KKT
+    residual the generated function reports is far above the acceptance level."""
+    n_p, m, T, n_g = 4, 2, 6, 3
+    qp = symbolic_qp(n_p, m, T, n_g)
+    nx = T * m
+    rows = ca.Function(
+        "rows",
+        [qp.p],
+        [
+            qp.H,
+            qp.f,
+            ca.vertcat(ca.SX.eye(nx), qp.A),
+            ca.vertcat(qp.lbx, qp.lba),
+            ca.vertcat(qp.ubx, qp.uba),
+        ],
+    )
+    P = ca.MX.sym("P", qp.p.shape[0])
+    xs, lx, la = ca.SX.sym("x", nx), ca.SX.sym("lx", nx), ca.SX.sym("la", qp.A.shape[0])
+    kkt = ca.Function("kkt", [qp.p, xs, lx, la], [kkt_residual(qp, xs, lx, la)])
+    residual = {}
+    for its in (1, 30):
+        x, lam = interior_point_qp(*rows(P), iterations=its)
+        residual[its] = ca.Function("r", [P], [kkt(P, x, lam[:nx], lam[nx:])])
+    p = problem_set(3, n_p, m, seed=3, n_g=n_g)[2]  # every third instance has active bounds
+    params = flat_parameters(p)
+    assert float(residual[1](params)) > 1e-3 and float(residual[30](params)) <= 1e-6
