@@ -10,8 +10,10 @@ candidate under the predictive distribution of eq.
     The paper's criterion: the entropy of the moment-matched Gaussian of the
     predictive mixture, ½ log det(2πe Σ̄) (:func:`moment_matched_entropy`). It
     ranks probes well, but it is a *score*, not an information quantity: it is
-    a differential entropy of 𝒴 (its value depends on the units of 𝒴, mm) and
-    it typically exceeds H(b), which no information about τ can.
+    a differential entropy of 𝒴 (its value depends on the units of 𝒴, mm), not
+    nats of information about the mode τ, and it typically exceeds H(b), which
+    no information about τ can. Despite the policy's name it is not an EIG; the
+    information quantity is ``mi``.
 ``mi``
     Beyond the paper: a calibrated estimate of the true mutual information
     I(τ; 𝒴 | H_t, do(δu)) with τ enumerated (:func:`mutual_information`),
@@ -28,7 +30,10 @@ orthogonal to d̂ and φ ~ U(−θ, θ), θ = ``max_tilt_deg`` (default 15°), s
 w alternates between +d̂⊥ and −d̂⊥ (both signs always present). For m ≥ 3, w
 is uniform on the unit sphere of the complement. Without a task direction
 (None or zero) candidates are uniform on the unit sphere S^{m−1}. All
-randomness comes from the ``numpy.random.Generator`` given to the Prober.
+randomness comes from the ``numpy.random.Generator`` given to the Prober (or
+to :func:`candidate_directions` / :func:`mutual_information`, which require one
+too: there is no default seed, and anything else raises a ``ValueError``
+naming ``rng``).
 """
 
 from __future__ import annotations
@@ -64,8 +69,10 @@ class ProbeChoice:
 
     Attributes:
         u: (m,) the probe δu* (mm), ‖u‖ = ε_probe.
-        score: the selected candidate's score (nats; NaN for ``random``).
-        scores: (N_c,) every candidate's score (NaN for ``random``).
+        score: the selected candidate's score: for ``eig`` the moment-matched
+            differential entropy of 𝒴 (not information about τ), for ``mi`` the
+            mutual information I(τ; 𝒴) in nats; NaN for ``random``.
+        scores: (N_c,) every candidate's score, same meaning (NaN for ``random``).
         candidates: (N_c, m) the candidate probes (mm).
         policy: ``eig``, ``mi`` or ``random``.
         index: row of ``candidates`` that was chosen.
@@ -113,6 +120,12 @@ def _check_matrix(name: str, x: Any, shape: tuple[int, int], nonneg: bool = Fals
     return a
 
 
+def _check_rng(rng: Any) -> np.random.Generator:
+    if not isinstance(rng, np.random.Generator):
+        raise ValueError(f"rng: expected a numpy.random.Generator, got {type(rng).__name__}")
+    return rng
+
+
 def _check_actions(U: Any, m: int) -> Array:
     a = np.asarray(U, dtype=float)
     if a.ndim == 1:
@@ -149,8 +162,10 @@ def candidate_directions(
     """N_c unit directions approximately orthogonal to the task direction (§V-C).
 
     See the module docstring for the sampling scheme. Returns (n, m); a task
-    direction of None or zero norm gives directions uniform on S^{m−1}.
+    direction of None or zero norm gives directions uniform on S^{m−1}. ``rng``
+    must be a ``numpy.random.Generator`` (ValueError otherwise).
     """
+    _check_rng(rng)
     d = None if task_direction is None else np.asarray(task_direction, dtype=float)
     if d is not None:
         if d.shape != (m,) or not np.all(np.isfinite(d)):
@@ -191,13 +206,21 @@ def moment_matched_entropy(
 
     with μ_k, Σ_k the exact mode-conditioned moments of 𝒴 = [Δg; Δp] under
     do(δu) (those of :meth:`CompiledLikelihood.predictive_moments`), vectorised
-    over candidates. A score (differential entropy), not information.
+    over candidates.
+
+    This is a *differential entropy of the responses 𝒴*, not an information
+    quantity: its value depends on the units of 𝒴 (mm), it can be negative or
+    exceed H(b), and it is not nats of information about the mode τ (nor an
+    expected information gain, despite the ``eig`` policy's name). Use it only
+    to rank probes. For the information a probe gives about τ,
+    I(τ; 𝒴 | do(δu)) in nats and in [0, H(b)], use :func:`mutual_information`
+    (the ``mi`` policy).
 
     Args:
         U: (N_c, m) candidate probes. belief_probs: (3,). mu_J, var_J: (n_p, n_g).
 
     Returns:
-        (N_c,) scores in nats.
+        (N_c,) scores: ½ log det(2πe Σ̄) in nats of differential entropy of 𝒴.
     """
     proxy = likelihood.proxy
     b, U, mu_J, var_J = _check_inputs(likelihood, belief_probs, U, mu_J, var_J)
@@ -304,12 +327,15 @@ def mutual_information(
 
     Args:
         U: (N_c, m) probes. n_samples: draws per mode (rounded up to even).
-        rng: source of the common random numbers.
+        rng: source of the common random numbers: a ``numpy.random.Generator``
+            (required, no default seed; as for :class:`Prober`, anything else,
+            None included, raises a ValueError naming ``rng``).
 
     Returns:
         (N_c,) estimates in nats.
     """
     b, U, mu_J, var_J = _check_inputs(likelihood, belief_probs, U, mu_J, var_J)
+    _check_rng(rng)
     if isinstance(n_samples, bool) or not isinstance(n_samples, (int, np.integer)) or n_samples < 2:
         raise ValueError(f"n_samples={n_samples!r}: expected an integer >= 2")
     return _mutual_information(
@@ -437,10 +463,13 @@ def mutual_information_bruteforce(
     (ε_g, ε_p) of each mode (n_nodes^(n_g+n_p) points, so only for
     n_g + n_p ≤ 4); accurate to ~1e-6 with the default nodes on smooth small
     cases. ``sample``: plain ancestral Monte Carlo with ``n_samples`` draws of
-    (τ, 𝒴). Slow (a Python loop over points): for tests.
+    (τ, 𝒴) from ``rng`` (a ``numpy.random.Generator``; None, the default, means
+    ``numpy.random.default_rng(0)``). Slow (a Python loop over points): for tests.
     """
     proxy = likelihood.proxy
     b, U1, mu_J, var_J = _check_inputs(likelihood, belief_probs, u, mu_J, var_J)
+    if rng is not None:
+        _check_rng(rng)
     u = U1[0]
     n_g, n_p = proxy.n_g, likelihood.n_p
     L_n = np.linalg.cholesky(proxy.Sigma_n)
@@ -531,8 +560,7 @@ class Prober:
             raise ValueError(f"magnitude={magnitude!r}: expected a finite number > 0 (mm)")
         if policy not in POLICIES:
             raise ValueError(f"policy={policy!r}: expected one of {', '.join(POLICIES)}")
-        if not isinstance(rng, np.random.Generator):
-            raise ValueError(f"rng: expected a numpy.random.Generator, got {type(rng).__name__}")
+        _check_rng(rng)
         tilt = float(max_tilt_deg)
         if not (0.0 <= tilt <= 90.0):
             raise ValueError(f"max_tilt_deg={max_tilt_deg!r}: expected a number in [0, 90]")
@@ -564,7 +592,11 @@ class Prober:
     def scores(
         self, belief_probs: Array, U: Array, mu_J: Array, var_J: Array, policy: str | None = None
     ) -> Array:
-        """(N_c,) scores of the probes ``U`` under ``policy`` (default: the Prober's)."""
+        """(N_c,) scores of the probes ``U`` under ``policy`` (default: the Prober's).
+
+        ``eig``: :func:`moment_matched_entropy` (a differential entropy of 𝒴, not
+        information about τ); ``mi``: :func:`mutual_information` (nats); ``random``: NaN.
+        """
         pol = self.policy if policy is None else policy
         if pol == "eig":
             return moment_matched_entropy(self.likelihood, belief_probs, U, mu_J, var_J)

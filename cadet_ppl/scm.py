@@ -21,16 +21,58 @@ Sites (what a Pyro script may condition, intervene on or enumerate):
   action is its exogenous input. The probe of §V-B is the intervention
   do(δu): ``pyro.poutine.do(model, data={"u": du})`` (see :func:`intervene`),
   which makes Δg and Δp respond to δu whatever the policy proposed. Passing the
-  probe directly as ``u`` (the *design input*, as in ``pyro.contrib.oed``) gives
-  the same distribution of (τ, Δg, Δp); a test checks this.
+  probe directly as ``u`` (the *design input*) gives the same distribution of
+  (τ, Δg, Δp); a test checks this.
 * ``"tau"`` — the transmission mode, marked ``infer={"enumerate": "parallel"}``.
 * ``"dg"`` (Δg, event (n_g,)) and ``"dp"`` (Δp, event (n_p,)).
 
+Not a ``pyro.contrib.oed`` model: ``nmc_eig`` and its relatives prepend their
+own sample dimensions to the design, which :func:`model` rejects (its batch
+dims are the fixed plates below; a design of shape (1, m) fails the ``u``
+shape check, one of shape (m,) a plate shape mismatch). For the information a
+probe gives about τ use :func:`cadet_ppl.probing.mutual_information` (τ
+enumerated; I(τ; 𝒴 | do(δu)) in nats, in [0, H(b)]); for ``nmc_eig`` build a
+plate-free model from :func:`proxy_response_dist` and
+:func:`target_response_dist`, as ``examples/02_probe_eig.py`` does. The
+``eig`` probe policy's score (:func:`cadet_ppl.probing.moment_matched_entropy`)
+is the paper's moment-matched differential entropy of 𝒴, not an information
+quantity.
+
 Batching: ``u`` of shape (m,), (N, m) or (C, N, m). The batch dimensions are
 ``pyro.plate("steps", N, dim=-1)`` and ``pyro.plate("candidates", C, dim=-2)``
-(for instance N observation steps, or C candidate probes). Each batch element
-has its own τ drawn from ``belief``; ``MAX_PLATE_NESTING = 2``, so parallel
-enumeration puts τ at dim -3.
+(for instance N observation steps, or C candidate probes); ``dg``/``dp`` have
+u's batch shape, ``mu_J``/``var_J`` (n_p, n_g) or a batch shape that
+broadcasts to u's (checked: a ``ValueError`` names the argument).
+``MAX_PLATE_NESTING = 2``, so parallel enumeration puts τ at dim -3.
+
+One mode per step: every batch element has its *own* τ, drawn independently
+from ``belief``, so :func:`mode_posterior`, ``compute_marginals`` and
+``infer_discrete`` give a separate τ (posterior) for each step. The model does
+not share one mode across a run of N responses. For the posterior of one mode
+behind a whole run, b'(k) ∝ b(k) Π_n L(Y_n | τ=k, u_n): sum the per-step
+:func:`log_likelihoods` over the steps (``ll.sum(axis=0) + log b``, then
+normalise), or feed the steps to
+:class:`cadet_ppl.belief.ModeBelief` with ``transition_epsilon=0``
+(:meth:`~cadet_ppl.belief.ModeBelief.update` / ``replay``), which does the same
+recursively (up to its probability floor).
+
+Exact inference on τ with Pyro (``from pyro.infer import TraceEnum_ELBO,
+infer_discrete``; ``params`` a :class:`ScmParameters`, ``u`` an (N, m) float64
+tensor, ``kw = dict(mu_J=..., var_J=..., dg=..., dp=...)`` float64 tensors of
+shapes (n_p, n_g), (n_p, n_g), (N, n_g), (N, n_p)).
+``TraceEnum_ELBO.compute_marginals`` needs an *empty* guide (τ, the only
+latent, is enumerated in the model; the model itself as guide is rejected),
+and ``infer_discrete`` needs ``first_available_dim=-(MAX_PLATE_NESTING + 1)``,
+i.e. -3 (the dim left of the two plates; -1 fails with a shape error)::
+
+    >>> elbo = TraceEnum_ELBO(max_plate_nesting=scm.MAX_PLATE_NESTING)
+    >>> marg = elbo.compute_marginals(scm.model, lambda *a, **k: None, params, u, **kw)
+    >>> p_tau = marg["tau"].probs  # (N, 3): mode_posterior(params, u, dg, dp, mu_J, var_J)
+    >>> decode = infer_discrete(scm.model, first_available_dim=-3, temperature=0)
+    >>> tau_map, _, _ = decode(params, u, **kw)  # (N,) MAP mode of each step
+
+(``temperature=1``, the default, draws τ from its posterior instead; a test
+runs this example.)
 
 Everything is float64. :func:`proxy_response_dist` and
 :func:`target_response_dist` are the two factors of the per-step likelihood and
@@ -73,8 +115,14 @@ def _t(x: ArrayLike | Tensor) -> Tensor:
     return torch.from_numpy(np.array(x, dtype=np.float64))  # a copy: inputs may be read-only
 
 
+def _np(x: Any) -> Array:
+    return np.asarray(
+        x.detach().cpu().numpy() if isinstance(x, torch.Tensor) else x, dtype=np.float64
+    )
+
+
 def _check_matrix(name: str, x: Any, shape: tuple[int, ...], form: str) -> Array:
-    a = np.asarray(x.detach().cpu().numpy() if isinstance(x, torch.Tensor) else x, dtype=np.float64)
+    a = _np(x)
     if a.shape != shape:
         raise ValueError(f"{name}: expected {form} of shape {shape}, got {a.shape}")
     if not np.all(np.isfinite(a)):
@@ -262,15 +310,22 @@ def model(
 
     The ``"u"`` site is the intervention point: ``pyro.poutine.do(model,
     data={"u": du})`` is do(δu) (§V-B). ``"tau"`` is enumerated in parallel by
-    ``poutine.enum`` / ``TraceEnum_ELBO(max_plate_nesting=2)``.
+    ``poutine.enum(first_available_dim=-3)`` / ``TraceEnum_ELBO(max_plate_nesting=2)``
+    (see the module docstring for ``compute_marginals`` / ``infer_discrete``).
+    Each batch element (step) has its own τ; there is no mode shared by the steps.
+
+    Raises:
+        ValueError: a tensor argument (``u``, ``dg``, ``dp``, ``mu_J``, ``var_J``)
+            of the wrong shape, naming it and the expected shape (the check
+            :func:`mode_posterior` and :func:`log_likelihoods` make; values are
+            not checked here).
     """
     u = _t(u)
-    if u.ndim < 1 or u.ndim > 3 or u.shape[-1] != params.m:
-        raise ValueError(
-            f"u: expected shape (m,), (N, m) or (C, N, m) with m={params.m}, got {tuple(u.shape)}"
-        )
+    mu_J, var_J = _t(mu_J), _t(var_J)
+    dg = None if dg is None else _t(dg)
+    dp = None if dp is None else _t(dp)
+    batch = _check_shapes(params, u, dg, dp, mu_J, var_J)
     b = _t(UNIFORM_BELIEF if belief is None else belief)
-    batch = tuple(u.shape[:-1])
     with contextlib.ExitStack() as stack:
         for i, size in enumerate(batch):
             name = PLATE_NAMES[MAX_PLATE_NESTING - len(batch) + i]
@@ -283,10 +338,10 @@ def model(
             params,
             u,
             tau,
-            mu_J=_t(mu_J),
-            var_J=_t(var_J),
-            dg=None if dg is None else _t(dg),
-            dp=None if dp is None else _t(dp),
+            mu_J=mu_J,
+            var_J=var_J,
+            dg=dg,
+            dp=dp,
         )
     return tau, dg, dp
 
@@ -303,30 +358,61 @@ def intervene(du: ArrayLike | Tensor, fn: Callable[..., Any] = model) -> Callabl
 # --------------------------------------------------------------------------- helpers
 
 
+def _check_shapes(
+    params: ScmParameters, u: Any, dg: Any, dp: Any, mu_J: Any, var_J: Any
+) -> tuple[int, ...]:
+    """The shape check of every tensor argument of :func:`model`; returns u's batch shape.
+
+    Arguments are numpy arrays or tensors (``dg``/``dp`` may be None). ``u``
+    (m,), (N, m) or (C, N, m); ``dg``/``dp`` u's batch shape + (n_g,) / (n_p,);
+    ``mu_J``/``var_J`` (n_p, n_g) with leading dims that broadcast to u's batch
+    shape (each 1 or equal to the matching batch size, right-aligned).
+    """
+    u_shape = tuple(u.shape)
+    if len(u_shape) < 1 or len(u_shape) > 3 or u_shape[-1] != params.m:
+        raise ValueError(
+            f"u: expected shape (m,), (N, m) or (C, N, m) with m={params.m}, got {u_shape}"
+        )
+    batch = u_shape[:-1]
+    for name, x, n, dim in (("dg", dg, params.n_g, "n_g"), ("dp", dp, params.n_p, "n_p")):
+        if x is not None and tuple(x.shape) != batch + (n,):
+            raise ValueError(
+                f"{name}: expected u's batch shape + ({dim},) = {batch + (n,)}, "
+                f"got {tuple(x.shape)}"
+            )
+    event = (params.n_p, params.n_g)
+    for name, x in (("mu_J", mu_J), ("var_J", var_J)):
+        shape = tuple(x.shape)
+        lead = shape[:-2]
+        ok = (
+            len(shape) >= 2
+            and shape[-2:] == event
+            and len(lead) <= len(batch)
+            and all(a in (1, b) for a, b in zip(lead[::-1], batch[::-1]))
+        )
+        if not ok:
+            expected = f"(n_p, n_g)={event}"
+            if batch:
+                expected += (
+                    f" or u's batch shape {batch} + (n_p, n_g) = {batch + event}"
+                    " (leading sizes may be 1 or left out)"
+                )
+            raise ValueError(f"{name}: expected shape {expected}, got {shape}")
+    return batch
+
+
 def _check_obs(
     params: ScmParameters, u: Any, dg: Any, dp: Any, mu_J: Any, var_J: Any
 ) -> tuple[Any, ...]:
-    u_a = np.asarray(u, dtype=np.float64)
-    if u_a.ndim < 1 or u_a.ndim > 3 or u_a.shape[-1] != params.m:
-        raise ValueError(
-            f"u: expected shape (m,), (N, m) or (C, N, m) with m={params.m}, got {u_a.shape}"
-        )
-    batch = u_a.shape[:-1]
-    out: list[Array | None] = [_check_matrix("u", u_a, u_a.shape, "a finite action array")]
-    for name, x, n in (("dg", dg, params.n_g), ("dp", dp, params.n_p)):
-        if x is not None:
-            dim = "n_g" if name == "dg" else "n_p"
-            out.append(_check_matrix(name, x, batch + (n,), f"u's batch shape + ({dim},)"))
-        else:
-            out.append(None)
-    for name, x in (("mu_J", mu_J), ("var_J", var_J)):
-        a = np.asarray(x, dtype=np.float64)
-        if a.shape[-2:] != (params.n_p, params.n_g) or a.ndim > 2 + len(batch):
-            raise ValueError(
-                f"{name}: expected shape (n_p, n_g)=({params.n_p}, {params.n_g}) "
-                f"or batch+(n_p, n_g), got {a.shape}"
-            )
-        out.append(_check_matrix(name, a, a.shape, "a finite array"))
+    arrs: list[Array | None] = [
+        None if x is None and name in ("dg", "dp") else _np(x)
+        for name, x in zip(("u", "dg", "dp", "mu_J", "var_J"), (u, dg, dp, mu_J, var_J))
+    ]
+    _check_shapes(params, *arrs)
+    out: list[Array | None] = [
+        None if a is None else _check_matrix(name, a, a.shape, "a finite array")
+        for name, a in zip(("u", "dg", "dp", "mu_J", "var_J"), arrs)
+    ]
     if np.any(np.asarray(out[-1]) < 0):
         raise ValueError("var_J: expected non-negative element-wise variances")
     return tuple(None if a is None else _t(a) for a in out)

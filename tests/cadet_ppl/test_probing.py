@@ -346,3 +346,22 @@ def test_prober_needs_a_compiled_likelihood_with_m_at_least_2() -> None:
     lik1 = CompiledLikelihood(ProxyResponse(np.ones((2, 1)), np.eye(2), 0.4), np.eye(2))
     with pytest.raises(ValueError, match="m >= 2"):
         Prober(lik1, rng=np.random.default_rng(0))
+
+
+# --------------------------------------------------------------- rng is required
+@pytest.mark.parametrize("bad", [None, 0, np.random.RandomState(0)])
+def test_rng_must_be_a_numpy_generator_everywhere(bad):
+    rng = np.random.default_rng(0)
+    lik = random_likelihood(2, 2, 2, rng)
+    mu, var = gp_moments(2, 2, rng)
+    U = np.eye(2)
+    msg = r"^rng: expected a numpy.random.Generator"
+    with pytest.raises(ValueError, match=msg):
+        mutual_information(lik, B, U, mu, var, rng=bad)
+    with pytest.raises(ValueError, match=msg):
+        Prober(lik, rng=bad)
+    with pytest.raises(ValueError, match=msg):
+        candidate_directions(2, 4, None, bad)
+    if bad is not None:  # None is the documented default (default_rng(0)) there
+        with pytest.raises(ValueError, match=msg):
+            mutual_information_bruteforce(lik, B, U[0], mu, var, method="sample", rng=bad)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pyro
 import pytest
@@ -200,3 +202,145 @@ def test_bad_inputs_raise_value_errors_naming_the_argument():
         scm.sample_observations(params, u, mu_J, var_J, seed=1.5)
     with pytest.raises(ValueError, match="belief"):
         scm.mode_posterior(params, u, dg, dp, mu_J, var_J, belief=[1.0, -1.0, 1.0])
+
+
+# ------------------------------------------------- shape checks of every tensor argument
+def _shape_case():
+    _, proxy, R, mu_J, var_J = make_case(8)  # n_g = 6, n_p = 4, m = 2
+    params = scm.ScmParameters.from_proxy(proxy, R)
+    u, dg, dp = np.ones((3, 2)), np.ones((3, 6)), np.ones((3, 4))
+    return params, u, dg, dp, mu_J, var_J
+
+
+@pytest.mark.parametrize("fn", [scm.mode_posterior, scm.log_likelihoods])
+def test_batched_jacobian_of_the_wrong_batch_size_is_a_named_value_error(fn):
+    params, u, dg, dp, mu_J, var_J = _shape_case()
+    mus, vars_ = np.broadcast_to(mu_J, (4, 4, 6)), np.broadcast_to(var_J, (4, 4, 6))
+    with pytest.raises(ValueError, match=r"^mu_J: expected shape .*\(3, 4, 6\).*got \(4, 4, 6\)"):
+        fn(params, u, dg, dp, mus, vars_)
+    with pytest.raises(ValueError, match=r"^var_J: expected shape .*\(3, 4, 6\).*got \(4, 4, 6\)"):
+        fn(params, u, dg, dp, mu_J, vars_)
+    with pytest.raises(ValueError, match=r"^mu_J: .*got \(2, 3, 4, 6\)"):  # too many dims
+        fn(params, u, dg, dp, np.broadcast_to(mu_J, (2, 3, 4, 6)), var_J)
+    with pytest.raises(ValueError, match=r"^mu_J: expected shape \(n_p, n_g\)=\(4, 6\), got"):
+        fn(params, u[0], dg[0], dp[0], np.broadcast_to(mu_J, (3, 4, 6)), var_J)
+    # the old auditor case: (3, 2) data, (4, 2, 2) Jacobians
+    P = scm.ScmParameters.from_proxy(ProxyResponse(np.eye(2), np.eye(2), 0.4), np.eye(2))
+    o = np.ones((3, 2))
+    with pytest.raises(ValueError, match=r"mu_J.*\(3, 2, 2\)"):
+        fn(P, o, o, o, np.ones((4, 2, 2)), 0.01 * np.ones((4, 2, 2)))
+
+
+def test_jacobian_leading_dims_that_broadcast_are_still_accepted():
+    params, u, dg, dp, mu_J, var_J = _shape_case()
+    u = np.random.default_rng(0).normal(size=(2, 3, 2))
+    obs = scm.sample_observations(params, u, mu_J, var_J, seed=0)
+    ref = scm.log_likelihoods(params, u, obs.dg, obs.dp, mu_J, var_J)
+    for lead in [(1,), (3,), (1, 1), (2, 1), (1, 3), (2, 3)]:
+        mus = np.broadcast_to(mu_J, lead + mu_J.shape)
+        vars_ = np.broadcast_to(var_J, lead + var_J.shape)
+        ll = scm.log_likelihoods(params, u, obs.dg, obs.dp, mus, vars_)
+        np.testing.assert_array_equal(ll, ref)
+
+
+def _model_trace(params, u, **kw):
+    enum = poutine.enum(scm.model, first_available_dim=-1 - scm.MAX_PLATE_NESTING)
+    return poutine.trace(enum).get_trace(params, u, **kw)
+
+
+@pytest.mark.parametrize(
+    "name, bad",
+    [
+        ("mu_J", torch.ones(3, 3)),
+        ("var_J", torch.ones(3, 3)),
+        ("mu_J", torch.ones(4, 4, 6)),  # batch size 4, u's is 3
+        ("var_J", torch.ones(2, 3, 4, 6)),
+        ("dg", torch.ones(3, 5)),
+        ("dg", torch.ones(6)),
+        ("dp", torch.ones(4, 4)),
+    ],
+)
+def test_model_gives_the_same_named_shape_errors_as_mode_posterior(name, bad):
+    params, u, dg, dp, mu_J, var_J = _shape_case()
+    args = dict(dg=dg, dp=dp, mu_J=mu_J, var_J=0.01 * np.ones_like(var_J))
+    kw = {k: torch.tensor(v) for k, v in args.items()}
+    kw[name] = bad.double()
+    with pytest.raises(ValueError, match=f"^{name}: expected") as e_model:
+        scm.model(params, torch.tensor(u), **kw)
+    with pytest.raises(ValueError, match=f"^{name}: expected"):
+        _model_trace(params, torch.tensor(u), **kw)
+    args[name] = bad.numpy()
+    with pytest.raises(ValueError) as e_post:
+        scm.mode_posterior(params, u, args["dg"], args["dp"], args["mu_J"], args["var_J"])
+    assert str(e_model.value) == str(e_post.value)
+
+
+def test_model_checks_u_and_accepts_valid_shapes_unchanged():
+    params, u, dg, dp, mu_J, var_J = _shape_case()
+    with pytest.raises(ValueError, match=r"^u: expected shape"):
+        scm.model(params, torch.ones(3, 3), mu_J=torch.tensor(mu_J), var_J=torch.tensor(var_J))
+    # sampling (dg, dp None) and per-step Jacobians pass the check
+    tau, g, p = scm.model(
+        params, torch.tensor(u), mu_J=torch.tensor(np.stack([mu_J] * 3)), var_J=torch.tensor(var_J)
+    )
+    assert g.shape == (3, 6) and p.shape == (3, 4)
+
+
+def test_documented_pyro_inference_example_runs_and_matches_mode_posterior():
+    """The module docstring's compute_marginals / infer_discrete example, run as a doctest."""
+    import doctest
+
+    from pyro.infer import infer_discrete
+
+    rng, proxy, R, mu_J, var_J = make_case(9)
+    params = scm.ScmParameters.from_proxy(proxy, R)
+    u = rng.normal(size=(6, 2))
+    obs = scm.sample_observations(params, u, mu_J, var_J, seed=4)
+    kw = {
+        "mu_J": torch.tensor(mu_J),
+        "var_J": torch.tensor(var_J),
+        "dg": torch.tensor(obs.dg),
+        "dp": torch.tensor(obs.dp),
+    }
+    globs = {
+        "scm": scm,
+        "TraceEnum_ELBO": TraceEnum_ELBO,
+        "infer_discrete": infer_discrete,
+        "params": params,
+        "u": torch.tensor(u),
+        "kw": kw,
+    }
+    test = doctest.DocTestParser().get_doctest(scm.__doc__, globs, "scm", scm.__file__, 0)
+    assert len(test.examples) == 5
+    runner = doctest.DocTestRunner(optionflags=doctest.ELLIPSIS)
+    result = runner.run(test, clear_globs=False)
+    assert result.failed == 0
+    post = scm.mode_posterior(params, u, obs.dg, obs.dp, mu_J, var_J)
+    p_tau = test.globs["p_tau"].detach().numpy()
+    assert p_tau.shape == (6, 3)
+    np.testing.assert_allclose(p_tau, post, rtol=0, atol=1e-9)
+    np.testing.assert_array_equal(test.globs["tau_map"].numpy(), post.argmax(-1))
+    # the documented pitfalls: the model as guide, and first_available_dim=-1
+    elbo = TraceEnum_ELBO(max_plate_nesting=scm.MAX_PLATE_NESTING)
+    with pytest.raises(NotImplementedError), warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # pyro: "vars in guide but not model"
+        elbo.compute_marginals(scm.model, scm.model, params, torch.tensor(u), **kw)
+    with pytest.raises(RuntimeError):
+        infer_discrete(scm.model, first_available_dim=-1)(params, torch.tensor(u), **kw)
+
+
+def test_run_posterior_of_one_shared_mode_is_the_summed_log_likelihoods():
+    """The docstring's recipe for one mode behind a run (the model's τ is per step)."""
+    from cadet_ppl.belief import ModeBelief
+    from cadet_ppl.likelihood import CompiledLikelihood
+
+    rng, proxy, R, mu_J, var_J = make_case(10)
+    params = scm.ScmParameters.from_proxy(proxy, R)
+    u = rng.normal(size=(5, 2))
+    obs = scm.sample_observations(params, u, mu_J, var_J, seed=1, mode=1)
+    ll = scm.log_likelihoods(params, u, obs.dg, obs.dp, mu_J, var_J)
+    z = ll.sum(axis=0) + np.log(1.0 / 3.0)
+    shared = np.exp(z - np.logaddexp.reduce(z))
+    mb = ModeBelief(CompiledLikelihood(proxy, R), backend="pyro", transition_epsilon=0.0)
+    mb.replay(u, obs.dg, obs.dp, mu_J, var_J)
+    np.testing.assert_allclose(mb.probs, shared, rtol=0, atol=1e-9)
