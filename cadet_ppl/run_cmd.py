@@ -100,6 +100,11 @@ def check_args(args: argparse.Namespace) -> None:
 
     check_int("--seed", args.seed, 0)
     check_int("--max-cycles", args.max_cycles, 1)
+    linger = getattr(args, "linger", None)
+    if linger is not None and not linger >= 0:  # NaN too
+        raise ValueError(
+            f"--linger={linger}: expected seconds >= 0 (or leave it out: until Ctrl-C)"
+        )
     if args.out:
         check_out_path("--out", args.out)
 

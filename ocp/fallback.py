@@ -3,7 +3,9 @@
 A planner runs its stages in order (e.g. IPOPT -> OSQP) and answers with the first
 that succeeds; a stage fails when its solver reports non-success, returns NaN/inf,
 takes longer than the time budget, raises, or violates a bound by more than
-``ACCEPT_TOL_MM``. If every stage fails the answer is a hold (``u = 0``). Whatever
+``ACCEPT_TOL_MM``. Ctrl-C is not a failure: its KeyboardInterrupt reaches the caller
+(the IPOPT stage re-raises the one CasADi turns into a failed solve). If every
+stage fails the answer is a hold (``u = 0``). Whatever
 answers, the last guard clips the sequence to the command box and the workspace
 funnel (:func:`ocp.problem.project_to_bounds`) and sets ``clipped`` when that moved
 it by more than ``CLIP_FLAG_MM``.

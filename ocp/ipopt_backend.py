@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+import signal
+import threading
+from collections.abc import Callable, Iterator, Mapping
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -29,6 +32,44 @@ IPOPT_OPTIONS: dict[str, Any] = {
     "ipopt.mu_strategy": "adaptive",
 }
 """Defaults; ``make_planner(ipopt_options=...)`` overrides single keys."""
+
+INTERRUPTED_STATUS = "NonIpopt_Exception_Thrown"
+"""IPOPT's status when a signal handler's exception (Ctrl-C) stopped the solve."""
+
+
+@contextmanager
+def _noting_signal_exceptions() -> Iterator[list[BaseException]]:
+    """Collect what the SIGINT/SIGTERM handlers raise inside (they still run and raise).
+
+    CasADi lets Python's handlers run during a solve; the KeyboardInterrupt of
+    Ctrl-C stops IPOPT, but CasADi catches it (``WARNING("KeyboardInterruptException")``)
+    and reports a failed solve, which the fallback chain would answer with OSQP.
+    Only the main thread runs signal handlers (and may set them): elsewhere
+    nothing is collected.
+    """
+    raised: list[BaseException] = []
+    if threading.current_thread() is not threading.main_thread():
+        yield raised
+        return
+    previous: dict[signal.Signals, Any] = {}
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        handler = signal.getsignal(sig)
+        if not callable(handler):  # SIG_DFL, SIG_IGN, or not set from Python
+            continue
+
+        def note(signum: int, frame: Any, handler: Callable[[int, Any], Any] = handler) -> None:
+            try:
+                handler(signum, frame)
+            except BaseException as exc:
+                raised.append(exc)
+                raise
+
+        previous[sig] = signal.signal(sig, note)
+    try:
+        yield raised
+    finally:
+        for sig, old in previous.items():
+            signal.signal(sig, old)
 
 
 @dataclass
@@ -86,7 +127,11 @@ class IpoptBackend:
         lbg, ubg = constraint_bounds(problem, self.horizon)
         box = np.full(self.horizon * self.m, problem.u_max)
         x0 = np.clip(self.warm_start(), -box, box)
-        sol = solver(x0=x0, p=params, lbx=-box, ubx=box, lbg=lbg, ubg=ubg)
+        with _noting_signal_exceptions() as raised:
+            sol = solver(x0=x0, p=params, lbx=-box, ubx=box, lbg=lbg, ubg=ubg)
         stats = solver.stats()
+        status = str(stats.get("return_status", "unknown"))
+        if raised:  # Ctrl-C (or SIGTERM) during the solve stops the run, not only this solve
+            raise raised[0]
         u = np.asarray(sol["x"]).reshape(self.horizon, self.m)
-        return u, bool(stats.get("success", False)), str(stats.get("return_status", "unknown"))
+        return u, bool(stats.get("success", False)), status

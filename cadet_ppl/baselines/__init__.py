@@ -22,6 +22,8 @@ seeds ≥ 10000 (``cadet eval baselines --seed-offset 10000``).
 
 from __future__ import annotations
 
+import math
+import numbers
 from typing import Any
 
 from cadet_ppl.baselines._common import BaselineController, keep_in_workspace, saturate
@@ -39,6 +41,7 @@ __all__ = [
     "BASELINES",
     "DEFAULT_GAINS",
     "BaselineController",
+    "check_extra",
     "FEMBasedController",
     "GPActiveSet",
     "GPWRMController",
@@ -49,6 +52,23 @@ __all__ = [
     "nominal_target_jacobian",
     "saturate",
 ]
+
+
+def check_extra(config: CadetConfig) -> float | None:
+    """``config.extra["baseline_gain"]`` (None when absent), or ValueError naming the key.
+
+    Checked up front by the suites (before any trial file is written) and by
+    :func:`make_baseline`.
+    """
+    if "baseline_gain" not in config.extra:
+        return None
+    v = config.extra["baseline_gain"]
+    if isinstance(v, bool) or not isinstance(v, numbers.Real) or not (0 < float(v) < math.inf):
+        raise ValueError(
+            f"[controller.extra] baseline_gain = {v!r}: expected a finite number > 0 "
+            "(the baselines' gain λ, e.g. baseline_gain = 0.5)"
+        )
+    return float(v)
 
 
 def make_baseline(
@@ -74,7 +94,8 @@ def make_baseline(
     """
     if name not in BASELINES:
         raise ValueError(f"unknown baseline {name!r}; known: {', '.join(BASELINES)}")
-    lam = gain if gain is not None else config.extra.get("baseline_gain", DEFAULT_GAINS[name])
+    lam = gain if gain is not None else check_extra(config)
+    lam = DEFAULT_GAINS[name] if lam is None else lam
     kw = dict(
         n_g=n_g,
         n_p=n_p,

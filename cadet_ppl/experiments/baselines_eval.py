@@ -43,7 +43,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from cadet_ppl.baselines import BASELINES
+from cadet_ppl.baselines import BASELINES, check_extra
 from cadet_ppl.config import CadetConfig
 from cadet_ppl.experiments.manipulation import (
     COUPLED_SEED_BASE,
@@ -68,7 +68,7 @@ from cadet_ppl.experiments.report import (
     write_json_atomic,
     write_text_atomic,
 )
-from cadet_ppl.experiments.suite import run_suite
+from cadet_ppl.experiments.suite import check_first_trials, run_suite
 from cadet_ppl.experiments.trial import TrialSpec
 
 METHODS = (*BASELINES, "cadet")
@@ -101,6 +101,10 @@ def check_args(args: argparse.Namespace) -> None:
             raise ValueError(f"--adhesion-density {d}: expected a number in (0, 1]")
     if REFERENCE not in args.method:
         raise ValueError(f"--method: must include {REFERENCE!r} (conv_speed_x is relative to it)")
+    first = argparse.Namespace(**{**vars(args), "trials": 1})
+    check_first_trials(
+        [specs_for(REFERENCE, d, first, CadetConfig())[0] for d in args.adhesion_density]
+    )
 
 
 def specs_for(
@@ -124,6 +128,7 @@ def run(args: argparse.Namespace, base: CadetConfig | None = None) -> dict[str, 
     """Run every (method, density); write summary.json, trials.csv and report.md."""
     check_args(args)
     base = base or base_config(args)
+    check_extra(base)  # a bad [controller.extra] baseline_gain: before any file is written
     out = Path(args.out)
     eps = base.settle_error_mm
     per_method: dict[str, list[dict[str, Any]]] = {}

@@ -54,7 +54,7 @@ from cadet_ppl.experiments.report import (
     write_json_atomic,
     write_text_atomic,
 )
-from cadet_ppl.experiments.suite import run_suite
+from cadet_ppl.experiments.suite import check_first_trials, run_suite
 from cadet_ppl.experiments.trial import TrialSpec, warn_narrow_workspace
 
 VARIANTS = ("full", "no_mode_conditioning", "hard_mode_mpc", "jacobian_coupling")
@@ -103,9 +103,16 @@ def add_suite_args(ap: argparse.ArgumentParser, *, trials: int, out: str) -> Non
 
 
 def base_config(args: argparse.Namespace) -> CadetConfig:
-    """The controller configuration of a suite: ``--config`` over the defaults."""
+    """The controller configuration of a suite: ``--config`` over the defaults.
+
+    Its ``[controller.extra]`` values the baselines read are checked here, before
+    any trial file is written.
+    """
+    from cadet_ppl.baselines import check_extra
+
     path = getattr(args, "config", None)
     cfg = load_config(path) if path else CadetConfig()
+    check_extra(cfg)
     warn_narrow_workspace(cfg, getattr(args, "scenario", None))
     return cfg
 
@@ -116,17 +123,38 @@ def check_int(flag: str, value: int | None, lo: int) -> None:
         raise ValueError(f"{flag}={value}: expected an integer >= {lo}")
 
 
+def check_executor(args: argparse.Namespace) -> None:
+    """ValueError for ``--ray-address`` without ``--executor ray`` (it would be ignored)."""
+    executor = getattr(args, "executor", "local")
+    if getattr(args, "ray_address", None) and executor != "ray":
+        raise ValueError(
+            f"--ray-address: only used with --executor ray (got --executor {executor})"
+        )
+
+
 def check_suite_args(args: argparse.Namespace) -> None:
-    """ValueError for impossible values, before any file is written."""
+    """ValueError for impossible values, before any file is written.
+
+    The scenario is loaded and its first Coupled trial drawn (a scenario file
+    can fail only when a trial is drawn from it).
+    """
     check_int("--trials", args.trials, 1)
     check_int("--workers", args.workers, 1)
     check_int("--seed-offset", args.seed_offset, 0)
     check_int("--max-cycles", args.max_cycles, 1)
+    check_executor(args)
     if getattr(args, "out", None) is not None:
         check_out_path("--out", args.out)  # an existing directory resumes
     import sim2d
 
     sim2d.load_scenario(args.scenario)
+    check_first_trials(
+        [
+            TrialSpec(
+                scenario=args.scenario, mode="coupled", seed=args.seed_offset + COUPLED_SEED_BASE
+            )
+        ]
+    )
 
 
 def suite_kwargs(args: argparse.Namespace) -> dict[str, Any]:

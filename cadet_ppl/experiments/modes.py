@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from cadet_ppl.config import POLICIES, CadetConfig
-from cadet_ppl.experiments.manipulation import base_config, check_int
+from cadet_ppl.experiments.manipulation import base_config, check_executor, check_int
 from cadet_ppl.experiments.report import (
     check_out_path,
     fmt_ms,
@@ -32,7 +32,7 @@ from cadet_ppl.experiments.report import (
     write_json_atomic,
     write_text_atomic,
 )
-from cadet_ppl.experiments.suite import run_suite
+from cadet_ppl.experiments.suite import check_first_trials, run_suite
 from cadet_ppl.experiments.trial import TrialSpec
 from cadet_ppl.trial_log import MODES
 
@@ -165,6 +165,7 @@ def run(args: argparse.Namespace, base: CadetConfig | None = None) -> dict[str, 
     check_int("--seed-offset", args.seed_offset, 0)
     check_int("--max-cycles", args.max_cycles, 1)
     check_int("--workers", args.workers, 1)
+    check_executor(args)
     check_out_path("--out", args.out)  # an existing directory resumes
     for lb in args.lambda_b or ():
         if not 0 < lb < 1:
@@ -173,6 +174,8 @@ def run(args: argparse.Namespace, base: CadetConfig | None = None) -> dict[str, 
 
     sim2d.load_scenario(args.scenario)  # fail before any file is written
     base = base or base_config(args)
+    # and the first trial of each mode drawn (a scenario file can fail only then)
+    check_first_trials(mode_specs(1, args.seed_offset, base, args.scenario, args.max_cycles))
     lambdas = list(args.lambda_b) if args.lambda_b else [base.lambda_b]
     out = Path(args.out)
     suites: dict[str, Any] = {}

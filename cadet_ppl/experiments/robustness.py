@@ -95,7 +95,7 @@ from cadet_ppl.experiments.report import (
     write_json_atomic,
     write_text_atomic,
 )
-from cadet_ppl.experiments.suite import run_suite
+from cadet_ppl.experiments.suite import check_first_trials, run_suite
 from cadet_ppl.experiments.trial import TrialSpec
 from cadet_ppl.plant import Observation
 from cadet_ppl.trial_log import MODES
@@ -259,6 +259,32 @@ def coupled_specs(
     )
 
 
+def obstacle_events(args: argparse.Namespace) -> dict[str, float]:
+    """The scenario overrides of the transient-block trials (appear, release)."""
+    return {
+        "obstacle_appear_time_s": args.obstacle_time,
+        "obstacle_release_time_s": args.release_time,
+    }
+
+
+def first_trials(args: argparse.Namespace) -> list[TrialSpec]:
+    """The first trial of every (mode, scenario overrides) the selected parts run."""
+    one = argparse.Namespace(**{**vars(args), "trials": 1})
+    cases: list[tuple[str, dict[str, Any]]] = []
+    parts = set(args.part)
+    if "contamination" in parts:
+        cases.append(("coupled", {}))
+    if "reachability" in parts:
+        cases += [(mode, {} if ok else {"reachable": False}) for _, mode, ok in REACH_CASES]
+    if "switches" in parts:
+        cases.append(("coupled", {"adhesion_failure_time_s": args.failure_time}))
+    if parts & {"switches", "transient_block"}:
+        cases.append(("coupled", obstacle_events(args)))
+    if "persistent_block" in parts:
+        cases.append(("blocked", {}))
+    return [mode_specs(one, CadetConfig(), mode, over)[0] for mode, over in cases]
+
+
 # --------------------------------------------------------------- the parts
 def contamination(args: argparse.Namespace, base: CadetConfig, out: Path) -> dict[str, Any]:
     conds = {"clean": base, "direct": base.replace(variant="direct_gp_update"), "gated": base}
@@ -310,13 +336,7 @@ def reachability(args: argparse.Namespace, base: CadetConfig, out: Path) -> dict
 def switches(args: argparse.Namespace, base: CadetConfig, out: Path) -> dict[str, Any]:
     events = {
         "adhesion_failure": ({"adhesion_failure_time_s": args.failure_time}, args.failure_time),
-        "obstacle": (
-            {
-                "obstacle_appear_time_s": args.obstacle_time,
-                "obstacle_release_time_s": args.release_time,
-            },
-            args.obstacle_time,
-        ),
+        "obstacle": (obstacle_events(args), args.obstacle_time),
     }
     eps = args.transition_epsilon
     conditions = [
@@ -360,10 +380,7 @@ def transient_block(args: argparse.Namespace, base: CadetConfig, out: Path) -> d
     """
     from cadet_ppl.baselines import BASELINES
 
-    over = {
-        "obstacle_appear_time_s": args.obstacle_time,
-        "obstacle_release_time_s": args.release_time,
-    }
+    over = obstacle_events(args)
     runs = [
         ("cadet", "cadet", base),
         (
@@ -495,11 +512,16 @@ def check_args(args: argparse.Namespace) -> None:
         )
     if not 0 < args.transition_epsilon < 0.5:
         raise ValueError(f"--transition-epsilon={args.transition_epsilon}: expected (0, 0.5)")
+    check_first_trials(first_trials(args))  # a scenario file can fail only when drawn from
 
 
 def run(args: argparse.Namespace, base: CadetConfig | None = None) -> dict[str, Any]:
     check_args(args)
     base = base or base_config(args)
+    if {"transient_block", "persistent_block"} & set(args.part):
+        from cadet_ppl.baselines import check_extra
+
+        check_extra(base)  # before any file is written
     out = Path(args.out)
     summary: dict[str, Any] = {}
     funcs = {

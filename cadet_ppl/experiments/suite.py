@@ -3,25 +3,38 @@
 Every suite is a list of :class:`~cadet_ppl.experiments.trial.TrialSpec`. Each
 finished trial is written to ``DIR/trials/<key>.json`` (summary + curves); a
 rerun skips trials whose file exists and records the same controller
-configuration, cycle limit and stopping rule (:func:`run_record`) and file
-version (:data:`TRIAL_SCHEMA`), so an interrupted suite resumes (any other file
-is rerun and overwritten). Results
+configuration (``extra`` included), cycle limit, stopping rule and scenario-file
+contents (:func:`run_record`) and file version (:data:`TRIAL_SCHEMA`), so an
+interrupted suite resumes (any other file is rerun and overwritten). A file
+written before ``extra`` was recorded reads as ``extra = {}``. Results
 come back in spec order, so they are identical whatever the executor
 (``local`` process pool or ``ray``) and the worker count: each trial depends on
 its spec (and so its seed) alone.
+
+Ctrl-C, SIGTERM or a failed trial stops a suite at once: queued trials are
+cancelled and pool workers stopped (finished trials' files stay, to resume).
 """
 
 from __future__ import annotations
 
 import json
 import os
+import signal
 import sys
+import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager, suppress
 from pathlib import Path
 from typing import Any
 
-from cadet_ppl.experiments.trial import TrialSpec, config_record, dtr_responses
+from cadet_ppl.experiments.trial import (
+    TrialSpec,
+    config_record,
+    dtr_responses,
+    make_plant,
+    scenario_file_digest,
+)
 
 CURVE_COLUMNS = ("t", "entropy", "error", "dtr", "kind", "engaged")
 TRIAL_SCHEMA = 3
@@ -30,8 +43,37 @@ TRIAL_SCHEMA = 3
 
 
 def run_record(spec: TrialSpec) -> dict[str, Any]:
-    """How long a trial may run (neither is in its key or its config record)."""
-    return {"max_cycles": spec.max_cycles or spec.config.max_cycles, "early_stop": spec.early_stop}
+    """How long a trial may run (neither is in its key or its config record), and for a
+    scenario file the SHA-256 of its contents (a shipped scenario's record has none)."""
+    record: dict[str, Any] = {
+        "max_cycles": spec.max_cycles or spec.config.max_cycles,
+        "early_stop": spec.early_stop,
+    }
+    digest = scenario_file_digest(spec.scenario)
+    if digest is not None:
+        record["scenario_sha256"] = digest
+    return record
+
+
+def check_first_trials(specs: Sequence[TrialSpec]) -> None:
+    """Build the plant of the first spec of each (scenario, mode, overrides), or ValueError.
+
+    A scenario file can be valid as a file yet fail when a trial is drawn from
+    it (e.g. an obstacle gap beyond the target's path); checked up front, before
+    any file is written (about 10 ms a plant).
+    """
+    seen: set[str] = set()
+    for spec in specs:
+        group = repr((spec.scenario, spec.mode, sorted(spec.scenario_overrides.items())))
+        if group in seen:
+            continue
+        seen.add(group)
+        try:
+            make_plant(spec)
+        except ValueError as exc:
+            raise ValueError(
+                f"scenario {spec.scenario!r}, {spec.mode} trial (seed {spec.seed}): {exc}"
+            ) from exc
 
 
 def run_spec(spec: TrialSpec) -> dict[str, Any]:
@@ -66,6 +108,14 @@ def _trial_path(out: Path | None, spec: TrialSpec, tag: str) -> Path | None:
 def _recorded(spec: TrialSpec) -> Any:
     """``spec``'s configuration as it reads back from a trial file (JSON round trip)."""
     return json.loads(json.dumps(config_record(spec.config)))
+
+
+def _stored_config(stored: dict[str, Any]) -> Any:
+    """A trial file's configuration record; one from before ``extra`` was recorded has none."""
+    config = stored.get("config")
+    if isinstance(config, dict) and "extra" not in config:
+        config = {**config, "extra": {}}
+    return config
 
 
 def _save(path: Path | None, result: dict[str, Any]) -> None:
@@ -115,8 +165,9 @@ def run_suite(
         raise ValueError(f"workers={workers!r}: expected an integer >= 1")
     results: list[dict[str, Any] | None] = [None] * len(specs)
     todo: list[int] = []
+    paths = [_trial_path(out, spec, tag) for spec in specs]
     for i, spec in enumerate(specs):
-        path = _trial_path(out, spec, tag)
+        path = paths[i]
         if path is not None and path.is_file():
             try:
                 stored = json.loads(path.read_text())
@@ -127,7 +178,7 @@ def run_suite(
             # from an older trial runner, is rerun and overwritten, never reused
             if (
                 isinstance(stored, dict)
-                and stored.get("config") == _recorded(spec)
+                and _stored_config(stored) == _recorded(spec)
                 and stored.get("schema") == TRIAL_SCHEMA
                 and stored.get("run") == run_record(spec)
             ):
@@ -136,25 +187,50 @@ def run_suite(
         todo.append(i)
     bar = Progress(len(specs), tag, progress)
     bar.step(len(specs) - len(todo)) if len(todo) < len(specs) else None
-    if executor == "ray":
-        _run_ray(specs, todo, results, out, tag, workers, ray_address, bar)
-    elif workers == 1 or len(todo) <= 1:
-        for i in todo:
-            res = run_spec(specs[i])
-            results[i] = res
-            _save(_trial_path(out, specs[i], tag), res)
-            bar.step()
-    else:
-        _run_pool(specs, todo, results, out, tag, workers, bar)
+    with _sigterm_interrupts():
+        if executor == "ray":
+            _run_ray(specs, todo, results, paths, workers, ray_address, bar)
+        elif workers == 1 or len(todo) <= 1:
+            for i in todo:
+                res = run_spec(specs[i])
+                results[i] = res
+                _save(paths[i], res)
+                bar.step()
+        else:
+            _run_pool(specs, todo, results, paths, workers, bar)
     return [r for r in results if r is not None]
+
+
+@contextmanager
+def _sigterm_interrupts() -> Iterator[None]:
+    """SIGTERM stops the suite as Ctrl-C does (a KeyboardInterrupt, exit 130).
+
+    By default SIGTERM ends this process at once, leaving pool workers to run
+    their trials on; a handler set by the caller is left alone, and only the
+    main thread may set one.
+    """
+    if (
+        threading.current_thread() is not threading.main_thread()
+        or signal.getsignal(signal.SIGTERM) is not signal.SIG_DFL
+    ):
+        yield
+        return
+
+    def interrupt(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt(f"signal {signum}")
+
+    previous = signal.signal(signal.SIGTERM, interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def _run_pool(
     specs: Sequence[TrialSpec],
     todo: list[int],
     results: list[Any],
-    out: Path | None,
-    tag: str,
+    paths: list[Path | None],
     workers: int,
     bar: Progress,
 ) -> None:
@@ -162,21 +238,36 @@ def _run_pool(
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
     ctx = mp.get_context("spawn")  # fresh interpreters: no forked torch/OpenMP state
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
+    try:
         futs = {pool.submit(run_spec, specs[i]): i for i in todo}
         for fut in as_completed(futs):
             i = futs[fut]
             results[i] = fut.result()
-            _save(_trial_path(out, specs[i], tag), results[i])
+            _save(paths[i], results[i])
             bar.step()
+    except BaseException:
+        _stop_pool(pool)
+        raise
+    pool.shutdown()
+
+
+def _stop_pool(pool: Any) -> None:
+    """Cancel the queued trials and stop the running ones (an interrupt or a failed trial)."""
+    procs = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for p in procs:
+        if p.is_alive():
+            p.terminate()
+    for p in procs:
+        p.join(timeout=10)
 
 
 def _run_ray(
     specs: Sequence[TrialSpec],
     todo: list[int],
     results: list[Any],
-    out: Path | None,
-    tag: str,
+    paths: list[Path | None],
     workers: int,
     address: str | None,
     bar: Progress,
@@ -203,13 +294,19 @@ def _run_ray(
     try:
         remote = ray.remote(num_cpus=1)(run_spec)
         pending = {remote.remote(specs[i]): i for i in todo}
-        while pending:
-            ready, _ = ray.wait(list(pending), num_returns=1)
-            for ref in ready:
-                i = pending.pop(ref)
-                results[i] = ray.get(ref)
-                _save(_trial_path(out, specs[i], tag), results[i])
-                bar.step()
+        try:
+            while pending:
+                ready, _ = ray.wait(list(pending), num_returns=1)
+                for ref in ready:
+                    i = pending.pop(ref)
+                    results[i] = ray.get(ref)
+                    _save(paths[i], results[i])
+                    bar.step()
+        except BaseException:
+            for ref in pending:  # a cluster (--ray-address) would run them on
+                with suppress(Exception):
+                    ray.cancel(ref, force=True)
+            raise
     finally:
         if started:
             ray.shutdown()

@@ -14,11 +14,15 @@ than ε_u — or at ``max_cycles``. Quiescence only cuts cycles in which nothing
 
 from __future__ import annotations
 
+import hashlib
+import json
 import math
 import numbers
+import re
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -54,20 +58,41 @@ class TrialSpec:
             raise ValueError(f"TrialSpec.max_cycles={m!r}: expected an integer >= 1 or None")
 
     def key(self) -> str:
-        """A file-name-safe identity: the same key means the same trial."""
-        base = f"{self.controller}-{self.scenario}-{self.mode}-{self.seed}"
+        """A file-name-safe identity: the same key means the same trial.
+
+        A shipped scenario is named as given; a scenario file by its stem and
+        a hash of its contents (so an edited file is another trial).
+        """
+        scenario = self.scenario
+        file = scenario_file_digest(scenario)
+        if file is not None:
+            stem = re.sub(r"[^A-Za-z0-9_.]+", "_", Path(scenario).stem) or "scenario"
+            scenario = f"{stem}_{file[:8]}"
+        base = f"{self.controller}-{scenario}-{self.mode}-{self.seed}"
         extra = sorted(self.scenario_overrides.items())
         if extra or self.plant_wrapper:
-            import hashlib
-
             digest = hashlib.sha1(repr((extra, self.plant_wrapper)).encode()).hexdigest()[:8]
             base += f"-{digest}"
         return base
 
 
+def scenario_file_digest(scenario: str) -> str | None:
+    """SHA-256 of a scenario file's contents; None for a shipped scenario's name."""
+    import sim2d
+
+    if scenario in sim2d.scenario_names() or not scenario.endswith(".toml"):
+        return None
+    try:
+        return hashlib.sha256(Path(scenario).read_bytes()).hexdigest()
+    except OSError as exc:
+        raise ValueError(f"scenario file {scenario!r}: cannot read ({exc})") from exc
+
+
 def config_record(config: CadetConfig) -> dict[str, Any]:
-    """The controller configuration as a trial file records it (``extra`` left out)."""
-    return {k: v for k, v in asdict(config).items() if k != "extra"}
+    """The controller configuration as a trial file records it (``extra`` in JSON form)."""
+    record = {k: v for k, v in asdict(config).items() if k != "extra"}
+    record["extra"] = json.loads(json.dumps(config.extra, sort_keys=True, default=repr))
+    return record
 
 
 def warn_narrow_workspace(cfg: CadetConfig, scenario: Any) -> str | None:

@@ -126,3 +126,44 @@ def test_small_overshoot_is_clipped_and_flagged():
     assert res.backend == "osqp" and res.clipped
     assert np.max(np.abs(res.u_sequence)) <= problem.u_max
     np.testing.assert_allclose(res.u0, [-5.0, 0.0], atol=1e-9)
+
+
+class _CasadiLikeSolver:
+    """Stands in for the nlpsol: a Ctrl-C arrives mid-solve and CasADi swallows it.
+
+    CasADi runs Python's signal handlers during a solve; the KeyboardInterrupt
+    stops IPOPT, CasADi catches it and reports ``NonIpopt_Exception_Thrown``.
+    """
+
+    def __init__(self, interrupt: bool) -> None:
+        self.interrupt = interrupt
+
+    def __call__(self, **kw):
+        import signal
+
+        if self.interrupt:
+            try:
+                signal.raise_signal(signal.SIGINT)  # the handler runs at the next bytecode
+                time.sleep(0)
+            except KeyboardInterrupt:
+                pass  # CasADi: WARNING("KeyboardInterruptException"), a failed solve
+        return {"x": np.zeros(T * M)}
+
+    def stats(self):
+        return {"success": False, "return_status": "NonIpopt_Exception_Thrown"}
+
+
+def test_ctrl_c_during_an_ipopt_solve_reaches_the_caller(problem):
+    """Not a failed solve that OSQP answers: the interrupt stops the run (exit 130)."""
+    import signal
+
+    planner = make_planner("ipopt", N_P, M, T, time_budget_s=None)
+    handler = signal.getsignal(signal.SIGINT)
+    planner.stages[0].solver = lambda n_g=0: _CasadiLikeSolver(interrupt=True)
+    with pytest.raises(KeyboardInterrupt):
+        planner.solve(problem)
+    assert signal.getsignal(signal.SIGINT) is handler  # restored
+    # the same status without an interrupt stays a failed solve that OSQP answers
+    planner.stages[0].solver = lambda n_g=0: _CasadiLikeSolver(interrupt=False)
+    res = planner.solve(problem)
+    assert res.backend == "osqp" and "NonIpopt_Exception_Thrown" in res.reason
