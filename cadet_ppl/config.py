@@ -201,6 +201,23 @@ class CadetConfig:
     """Σ_n from the residual scatter divided by N − m − 1 instead of N (see
     :func:`cadet_ppl.proxy_response.fit_proxy_response`). Option, off: the
     paper's "empirical covariance" is the default."""
+    sigma_n_shrinkage: str = "ledoit_wolf"
+    """How Σ_n is estimated from the initial window's residuals: "ledoit_wolf"
+    (default; shrunk towards its diagonal with the Ledoit–Wolf intensity) or
+    "none" (the paper's plain empirical covariance). Departure: with N_0 = 10
+    pairs and n_g ≥ 10 features the empirical covariance is singular, and then
+    only ``sigma_n_floor_mm2`` keeps it invertible."""
+    sigma_n_floor_mm2: float = 0.01
+    """Lower bound on Σ_n's eigenvalues (mm²); 0 is the paper's (no floor; a
+    singular Σ_n is then refused and the initial window starts again)."""
+    pinv_atol_mm: float = 1.0
+    """Singular values of ΔG below this (mm) are cut in the local adhesion-Jacobian
+    estimate ΔP ΔG† (the noise floor of a settled window); 0 is the paper's plain
+    pseudo-inverse (relative cut-off only)."""
+    belief_prob_floor: float = 1e-12
+    """Every mode keeps at least this probability after a belief update (so the
+    belief can follow a later mode change and never turns NaN); 0 is the paper's
+    exact update. At most 1e-3."""
     recheck_cycles: int = 20
     """Re-check probes (cycles; 0 is off, Algorithm 1). Once the belief has been
     confidently Coupled in this trial (H(b) ≤ H_th, MAP Coupled), while it is
@@ -292,10 +309,11 @@ class CadetConfig:
         Broyden updates skipped only when ‖Δr‖ ≈ 0 (1e-3 mm), a first Jacobian
         estimate only from a full window of N_J pairs, and a constant effort
         weight R = r I (the paper gives no value; r = 0.05 was this project's
-        first default). The departures
-        that are not fields (Σ_n shrinkage, ``pinv_atol``, bounds, the belief's
-        probability floor) are listed in the README. Same file form:
-        ``examples/paper.toml``.
+        first default). It keeps the numerical guards without which the literal
+        update is singular or turns NaN (the paper's forms: ``sigma_n_shrinkage
+        = "none"``, ``sigma_n_floor_mm2 = 0``, ``pinv_atol_mm = 0``,
+        ``belief_prob_floor = 0``) and the MPC's bounds; the README lists them.
+        Same file form: ``examples/paper.toml``.
         """
         literal: dict[str, Any] = dict(
             control_weight=0.05,
@@ -430,6 +448,14 @@ def _check_config(c: CadetConfig) -> None:
             raise bad(
                 name, f"'{plain}' with belief_backend={c.belief_backend!r} (needs 'compiled')"
             )
+    if c.sigma_n_shrinkage not in ("ledoit_wolf", "none"):
+        raise bad("sigma_n_shrinkage", "'ledoit_wolf' or 'none'")
+    for name in ("sigma_n_floor_mm2", "pinv_atol_mm"):
+        v = getattr(c, name)
+        if not math.isfinite(v) or v < 0:
+            raise bad(name, "a finite number >= 0 (0: off)")
+    if not (0.0 <= c.belief_prob_floor <= 1e-3):
+        raise bad("belief_prob_floor", "a number in [0, 1e-3] (0: the exact update)")
     if c.target_noise_source not in ("config", "initial_probes"):
         raise bad("target_noise_source", "'config' or 'initial_probes'")
     for name in (

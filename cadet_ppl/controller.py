@@ -199,7 +199,10 @@ class CadetController:
         self._planner = planner
         self.R = np.eye(self.n_p) * config.target_noise_mm**2
         self.belief = ModeBelief(
-            None, backend=config.belief_backend, transition_epsilon=config.transition_epsilon
+            None,
+            backend=config.belief_backend,
+            transition_epsilon=config.transition_epsilon,
+            prob_floor=config.belief_prob_floor,
         )
         self.gp = AdhesionJacobianGP(
             self.n_g,
@@ -207,6 +210,7 @@ class CadetController:
             window=config.jacobian_window,
             min_pairs=config.jacobian_min_pairs,
             outputscale=config.gp_outputscale,
+            pinv_atol=config.pinv_atol_mm,
         )
         self.gate = CoupledGate(config.gp_gate_belief, config.gp_gate_count)
         self.buffer: list[tuple[Array, Array, Array, Array]] = []  # (u, Δg, Δp, g_prev)
@@ -486,8 +490,14 @@ class CadetController:
         us = np.array([b[0] for b in self.buffer])
         dgs = np.array([b[1] for b in self.buffer])
         try:
+            c = self.config
             proxy = fit_proxy_response(
-                us, dgs, self.config.lambda_b, unbiased=self.config.sigma_n_unbiased
+                us,
+                dgs,
+                c.lambda_b,
+                shrinkage=None if c.sigma_n_shrinkage == "ledoit_wolf" else 0.0,
+                variance_floor=c.sigma_n_floor_mm2,
+                unbiased=c.sigma_n_unbiased,
             )
         except ValueError as exc:
             # Not in the paper: an unusable buffer (e.g. a feature jump) is

@@ -141,7 +141,7 @@ def _row(b: ModeBelief) -> str:
 def main(argv: list[str]) -> int:
     """Entry point of the interim ``make demo``: prints belief and entropy per step."""
     parser = argparse.ArgumentParser(
-        prog="cadet demo-inference", description=__doc__.split("\n")[0]
+        prog="cadet demo inference", description=__doc__.split("\n")[0]
     )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--passive", type=int, default=3, help="passive steps before probing")

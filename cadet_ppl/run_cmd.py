@@ -74,7 +74,9 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="control-cycle limit, >= 1 (default: the config's, 400)",
     )
-    ap.add_argument("--out", default=None, help="write summary.json + cycles.npz here")
+    ap.add_argument(
+        "--out", default=None, help="write summary.json, cycles.npz (and scene.json) here"
+    )
     ap.add_argument("--view", action="store_true", help="serve the trial live in a browser")
     ap.add_argument("--host", default="127.0.0.1", help="viewer bind address")
     ap.add_argument(
@@ -288,7 +290,8 @@ def _finish(
     print_summary(summary, events)
     if args.out:
         write_trial_dir(Path(args.out), summary, rec, plant)
-        print(f"wrote {args.out}/summary.json and {args.out}/cycles.npz")
+        names = sorted(p.name for p in Path(args.out).iterdir() if p.is_file())
+        print(f"wrote {', '.join(names)} into {args.out}")
     return 0
 
 

@@ -25,6 +25,7 @@ A trial directory written by ``cadet run --out DIR`` holds:
     true_mode      (N,)         ground truth (experiments only): 0/1/2, -1 unknown
     engaged        (N,)         ground truth: target engages an obstacle
     dtr            (N,)         ground truth: this cycle's DTR α_t
+    contact_force  (N,)         ground truth: target–obstacle contact force (sim units)
     scene_nodes    (N, K, 2)    optional: all soft-body node positions (for replay)
     ============== ============ ====================================================
 

@@ -1,3 +1,4 @@
+import numpy as np
 import pytest
 
 from cadet_ppl.config import CadetConfig, load_config
@@ -84,3 +85,44 @@ def test_numpy_scalars_become_python_numbers():
     for name, value in (("n_initial_probes", np.float64(10.0)), ("u_max_mm", np.bool_(True))):
         with pytest.raises(ValueError, match=name):
             CadetConfig(**{name: value})
+
+
+def test_numerical_guards_are_fields_with_the_paper_forms_reachable():
+    """Σ_n shrinkage and floor, the ΔG† cut-off and the belief's probability floor:
+    config fields whose defaults are the components' defaults, and whose paper
+    forms (none / 0) reach the components."""
+    from cadet_ppl.belief import DEFAULT_PROB_FLOOR
+    from cadet_ppl.controller import CadetController
+    from cadet_ppl.jacobian_gp import DEFAULT_PINV_ATOL_MM
+    from cadet_ppl.linear_plant import LinearPlant
+    from cadet_ppl.proxy_response import DEFAULT_VARIANCE_FLOOR_MM2
+
+    c = CadetConfig()
+    assert (c.sigma_n_shrinkage, c.sigma_n_floor_mm2) == ("ledoit_wolf", DEFAULT_VARIANCE_FLOOR_MM2)
+    assert (c.pinv_atol_mm, c.belief_prob_floor) == (DEFAULT_PINV_ATOL_MM, DEFAULT_PROB_FLOOR)
+    literal = c.replace(
+        sigma_n_shrinkage="none", sigma_n_floor_mm2=0.05, pinv_atol_mm=0.0, belief_prob_floor=0.0
+    )
+    runs = {}
+    for name, cfg in (("default", c), ("literal", literal)):
+        plant = LinearPlant("coupled", 10003)
+        obs, _ = plant.reset_plant(10003)
+        ctrl = CadetController(cfg, n_g=12, n_p=8, m=2, p_desired=plant.desired_target)
+        for _ in range(11):  # the N_0 initial probes and their responses: P_n fitted
+            obs, _ = plant.apply(ctrl.step(obs).u)
+        assert ctrl.q_n == 1
+        runs[name] = ctrl
+    d, lit = runs["default"], runs["literal"]
+    assert d.likelihood.proxy.shrinkage > 0 and lit.likelihood.proxy.shrinkage == 0.0
+    assert np.linalg.eigvalsh(lit.likelihood.proxy.Sigma_n).min() >= 0.05 - 1e-12
+    assert d.gp.pinv_atol == DEFAULT_PINV_ATOL_MM and lit.gp.pinv_atol == 0.0
+    assert d.belief.prob_floor == DEFAULT_PROB_FLOOR and lit.belief.prob_floor == 0.0
+    for field, bad in (
+        ("sigma_n_shrinkage", "empirical"),
+        ("sigma_n_floor_mm2", -1.0),
+        ("pinv_atol_mm", float("nan")),
+        ("belief_prob_floor", 0.1),
+        ("belief_prob_floor", True),
+    ):
+        with pytest.raises(ValueError, match=field):
+            c.replace(**{field: bad})
