@@ -15,6 +15,7 @@ on, and runs until interrupted (or ``--duration`` seconds).
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 from pathlib import Path
@@ -59,6 +60,13 @@ def fake_main(argv: list[str]) -> int:
     from cadet_ppl.experiments.manipulation import check_int
 
     check_int("--seed", args.seed, 0)
+    if not 0 <= args.listen_port <= 65535:
+        raise ValueError(f"--listen-port={args.listen_port}: expected a port in [0, 65535]")
+    for flag, v in (("--rate-hz", args.rate_hz), ("--lag-s", args.lag_s)):
+        if not (math.isfinite(v) and v > 0):
+            raise ValueError(f"{flag}={v!r}: expected a finite number > 0")
+    if not (math.isfinite(args.duration) and args.duration >= 0):
+        raise ValueError(f"--duration={args.duration!r}: expected a finite number >= 0 (0: never)")
     network = NetworkConditions(args.latency_s, args.loss, args.reorder)
     with FakeSocketStreamer(
         args.arm,
@@ -152,7 +160,11 @@ def run_main(argv: list[str]) -> int:
     config, controller_table = _load(args.config)
     with open_dvrk_session(config) as session:
         plant = session.plant
-        obs, _ = plant.reset_plant(args.seed)
+        try:
+            obs, _ = plant.reset_plant(args.seed)
+        except RuntimeError as exc:  # the arm is not ready (the session holds it on exit)
+            print(f"cadet dvrk run: error: {exc}", file=sys.stderr)
+            return 1
         if args.controller == "cadet":
             ctrl = _cadet(plant, obs, controller_table, args.seed)
         elif args.controller == "proportional":

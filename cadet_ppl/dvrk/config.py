@@ -123,6 +123,12 @@ class StreamerConfig:
         _positive(self, "rate_hz")
 
 
+MAX_INCREMENT_LIMIT_M = 0.02
+"""No control cycle may command more than 20 mm (a sanity bound on ``max_increment_m``)."""
+MAX_WORKSPACE_M = 1.0
+"""Workspace corners farther than 1 m from the base origin are refused (a unit mix-up)."""
+
+
 @dataclass(frozen=True)
 class SafetyConfig:
     """Limits the safety layer enforces on every command (SI units, base frame)."""
@@ -144,6 +150,26 @@ class SafetyConfig:
         _positive(self, "max_increment_m", "stale_after_periods", "max_tracking_error_m")
         _vec(self, "workspace_min_m", 3)
         _vec(self, "workspace_max_m", 3)
+        # metres: a value in mm passes every other check and moves the arm 1000× too far
+        for name, limit in (
+            ("max_increment_m", MAX_INCREMENT_LIMIT_M),
+            ("max_tracking_error_m", 0.05),
+        ):
+            if getattr(self, name) > limit:
+                raise _bad(
+                    "SafetyConfig",
+                    name,
+                    getattr(self, name),
+                    f"metres, at most {limit} (mm given?)",
+                )
+        for name in ("workspace_min_m", "workspace_max_m"):
+            if max(abs(float(v)) for v in getattr(self, name)) > MAX_WORKSPACE_M:
+                raise _bad(
+                    "SafetyConfig",
+                    name,
+                    getattr(self, name),
+                    f"metres, each within ±{MAX_WORKSPACE_M} of the base origin (mm given?)",
+                )
         if not all(lo < hi for lo, hi in zip(self.workspace_min_m, self.workspace_max_m)):
             raise _bad(
                 "SafetyConfig",

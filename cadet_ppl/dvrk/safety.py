@@ -9,12 +9,16 @@ Every command passes through :meth:`SafetyLayer.step_camera`, which
 2. maps the camera-frame increment to the base frame with the hand-eye
    transform (:class:`HandEye`);
 3. clamps its translation to ``max_increment_m`` and keeps the target inside
-   the workspace box (the box is convex and the start is inside it, so the
-   clipped increment is never longer than the clamped one);
+   the workspace box by shortening the increment along its own direction (a
+   per-axis clip would turn it, e.g. into the camera's depth axis, which the
+   controller neither commands nor sees);
 4. applies it to the **setpoint**, not the measured pose (so tracking lag is not
    integrated), with the setpoint rotation re-orthonormalised and kept fixed;
 5. spreads it over the control period as ``servo_cp`` goals at the streamer
-   rate, re-checking 1 before each one.
+   rate, re-checking 1 before each one, and holds before sending a goal farther
+   than ``max_increment_m`` from the robot's streamed setpoint (the arm is not
+   following: lost goals, a stalled link), so no goal the arm receives jumps
+   further than one cycle's limit.
 
 Staleness gets one grace window (``stale_after_periods``) at the start of a
 cycle before it counts as a fault: after a long controller step the receive
@@ -30,14 +34,16 @@ as the streamed setpoint is (within ``ECHO_TOLERANCE_M``) one of the goals sent
 in the last ``ECHO_HISTORY_S`` — i.e. the robot is following this layer. Under
 network latency the echoed setpoint lags the last goal, and applying the
 increment to the echo would step the arm backwards at the start of every cycle.
-Any other setpoint (a hold, a joint limit, someone else moving the arm) makes
-the layer re-synchronise from the robot's setpoint.
+Any other setpoint (a hold, a joint limit, someone else moving the arm), or a
+last goal more than ``max_increment_m`` ahead of the setpoint, makes the layer
+re-synchronise from the robot's setpoint.
 """
 
 from __future__ import annotations
 
 import logging
 import math
+import re
 import time
 from collections import Counter, deque
 from collections.abc import Callable
@@ -55,6 +61,7 @@ ECHO_TOLERANCE_M = 2e-4
 """How close the streamed setpoint must be to a recent goal to count as its echo (m)."""
 ECHO_HISTORY_S = 1.0
 """How far back goals are remembered for the echo test (s)."""
+_AGE = re.compile(r" \(\d+ ms old\)")
 
 
 @dataclass(frozen=True)
@@ -117,6 +124,23 @@ class StepReport:
     clamped: bool = False
     clipped: bool = False
     fault: str | None = None
+
+
+def _inside_fraction(
+    p0: NDArray[np.float64],
+    d: NDArray[np.float64],
+    lo: NDArray[np.float64],
+    hi: NDArray[np.float64],
+) -> float:
+    """The largest t in [0, 1] with lo ≤ p0 + t·d ≤ hi (p0 inside the box; 0 if it is not)."""
+    t = 1.0
+    for p, v, a, b in zip(p0, d, lo, hi):
+        # divide only where the full step leaves the box (|v| > the room left ≥ 0)
+        if v > 0 and p + v > b:
+            t = min(t, (b - p) / v)
+        elif v < 0 and p + v < a:
+            t = min(t, (a - p) / v)
+    return float(min(1.0, max(0.0, t)))
 
 
 class SafetyLayer:
@@ -208,15 +232,20 @@ class SafetyLayer:
 
     # -- actions ------------------------------------------------------------------------
     def hold(self, reason: str) -> None:
-        """Send ``hold``, log and record ``reason``; the next command re-synchronises."""
+        """Send ``hold``, log and record ``reason``; the next command re-synchronises.
+
+        Counted (``fault_counts``, ``holding``) by the reason without its measured
+        age ("measured_cp stale", not "… (55 ms old)"), so one cause is one entry.
+        """
         self.backend.hold()
         self._goal = None
         self._recent.clear()
-        self.fault_counts[reason] += 1
-        if reason != self.holding:
+        key = _AGE.sub("", reason)
+        self.fault_counts[key] += 1
+        if key != self.holding:
             self.faults.append(Fault(self._clock(), reason))
             log.warning("%s: HOLD — %s", getattr(self.backend, "arm", "arm"), reason)
-        self.holding = reason
+        self.holding = key
 
     def _start_goal(self) -> NDArray[np.float64]:
         sp = self.backend.setpoint_cp()
@@ -226,7 +255,9 @@ class SafetyLayer:
             self._recent.popleft()
         if self._goal is not None and self._recent:
             sent = np.array([p for _, p in self._recent])
-            if np.min(np.linalg.norm(sent - sp.translation, axis=1)) <= ECHO_TOLERANCE_M:
+            echo = np.min(np.linalg.norm(sent - sp.translation, axis=1)) <= ECHO_TOLERANCE_M
+            lag = float(np.linalg.norm(self._goal[:3, 3] - sp.translation))
+            if echo and lag <= self.config.max_increment_m:
                 return self._goal
             log.info(
                 "%s: setpoint_cp is not a recent goal; re-synchronising",
@@ -271,9 +302,9 @@ class SafetyLayer:
         if norm > self.config.max_increment_m:
             d = d * (self.config.max_increment_m / norm)
             report.clamped = True
-        target = np.clip(p0 + d, self._lo, self._hi)
-        report.clipped = bool(np.any(target != p0 + d))
-        d = target - p0
+        scale = _inside_fraction(p0, d, self._lo, self._hi)
+        report.clipped = scale < 1.0
+        d = d * scale
         n = max(1, round(duration_s * self.rate_hz))
         t0 = self._clock()
         for k in range(1, n + 1):
@@ -284,6 +315,14 @@ class SafetyLayer:
                     report.fault = reason
                     return report
             goal = make_pose(start[:3, :3], p0 + d * (k / n))
+            sp = self.backend.setpoint_cp()
+            assert sp is not None  # check() passed
+            ahead = float(np.linalg.norm(goal[:3, 3] - sp.translation))
+            if ahead > self.config.max_increment_m:
+                reason = "arm not following its goals (setpoint behind by more than one cycle)"
+                self.hold(reason)
+                report.fault = reason
+                return report
             self.backend.servo_cp(goal)
             self._goal = goal
             self._recent.append((self._clock(), goal[:3, 3].copy()))

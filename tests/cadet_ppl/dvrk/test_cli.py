@@ -82,3 +82,29 @@ def test_run_command_reports_bad_config(tmp_path: Path) -> None:
     cfg.write_text("[safety]\nmax_increment_m = -1\n")
     with pytest.raises(ValueError, match="SafetyConfig.max_increment_m"):
         run_main(["--config", str(cfg)])
+
+
+def test_run_command_arm_not_ready_is_one_line_and_exit_1(
+    tmp_path: Path, monkeypatch: Any, h: Any, capsys: Any
+) -> None:
+    """A workspace that does not contain the arm: one error line, exit 1, no traceback."""
+    import sim2d
+
+    monkeypatch.setattr(sim2d, "make_env", lambda **kw: h.LinearScene(kw["mode"]), raising=False)
+    cfg = tmp_path / "dvrk.toml"
+    cfg.write_text(
+        "control_period_s = 0.03\nready_timeout_s = 0.2\n[streamer]\nclient_port = 0\n"
+        "rate_hz = 200.0\n[safety]\nworkspace_min_m = [0.5, 0.5, 0.5]\n"
+        "workspace_max_m = [0.6, 0.6, 0.6]\n[fake]\nenabled = true\n"
+    )
+    assert run_main(["--config", str(cfg), "--controller", "hold", "--cycles", "1"]) == 1
+    err = capsys.readouterr().err
+    assert "cadet dvrk run: error: dVRK" in err and "not ready" in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize(
+    ("flag", "value"), [("--listen-port", "70000"), ("--rate-hz", "inf"), ("--duration", "-1")]
+)
+def test_fake_command_refuses_bad_numbers(flag: str, value: str) -> None:
+    with pytest.raises(ValueError, match=flag):
+        fake_main([flag, value])

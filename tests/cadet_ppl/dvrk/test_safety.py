@@ -162,7 +162,8 @@ def test_every_unsafe_condition_holds_and_reports_its_reason(setup: Any, reason:
     setup(backend)
     report = layer.step_camera(np.array([0.001, 0.0, 0.0]), duration_s=0.02)
     assert reason in report.fault and backend.sent == [] and backend.holds == 1
-    assert layer.holding == report.fault and reason in layer.last_fault()
+    assert reason in layer.last_fault() and layer.holding in report.fault
+    assert "ms old" not in layer.holding and list(layer.fault_counts) == [layer.holding]
 
 
 def test_fault_reason_includes_the_robot_error_message() -> None:
@@ -271,3 +272,66 @@ def test_property_goals_never_leave_the_box_or_exceed_the_increment(
             assert np.all(t <= np.array(CFG.workspace_max_m) + 1e-12)
             assert np.linalg.norm(t - cycle_start) <= CFG.max_increment_m + 1e-12
             prev = t
+
+
+class DroppingBackend(StubBackend):
+    """servo_cp goals are lost while ``dropping`` (the setpoint stays put); records how far
+    each goal was from the robot's setpoint when it was sent."""
+
+    dropping = False
+
+    def servo_cp(self, pose: np.ndarray) -> bool:
+        self.ahead = getattr(self, "ahead", [])
+        self.ahead.append(float(np.linalg.norm(pose[:3, 3] - self.pose[:3, 3])))
+        if self.dropping:
+            self.sent.append(pose.copy())
+            return True
+        return super().servo_cp(pose)
+
+
+def test_lost_goals_never_make_the_arm_jump_further_than_one_cycle() -> None:
+    """Goals lost for two cycles while telemetry flows: the layer stops before a goal
+    runs more than max_increment_m ahead of the setpoint, and when the link comes back
+    the arm receives no goal further than that (it used to get 2× the limit at once)."""
+    clock = Clock()
+    backend = DroppingBackend(clock)
+    layer = SafetyLayer(
+        backend, CFG, HandEye(np.eye(4)), streamer_rate_hz=100.0, clock=clock, sleep=clock.sleep
+    )
+    step = np.array([0.004, 0.0, 0.0])
+    layer.step_camera(step, duration_s=0.1)
+    backend.dropping = True
+    reports = [layer.step_camera(step, duration_s=0.1) for _ in range(3)]
+    assert any(r.fault and "not following" in r.fault for r in reports)
+    backend.dropping = False
+    for _ in range(3):
+        assert layer.step_camera(step, duration_s=0.1).fault is None
+    assert max(backend.ahead) <= CFG.max_increment_m + 1e-12
+    assert backend.pose[0, 3] == pytest.approx(backend.sent[-1][0, 3])  # following again
+
+
+def test_workspace_clip_keeps_the_commanded_direction() -> None:
+    """A tilted camera (45° about y) near the +x wall: the clip shortens the increment
+    along its direction instead of turning it into the camera's depth axis."""
+    c, s_ = np.cos(np.pi / 4), np.sin(np.pi / 4)
+    he = np.eye(4)
+    he[:3, :3] = [[c, 0, s_], [0, 1, 0], [-s_, 0, c]]
+    layer, backend, _ = _layer(hand_eye=he, pose=make_pose(np.eye(3), (0.0495, 0.0, -0.1)))
+    report = layer.step_camera(np.array([0.004, 0.0, 0.0]), duration_s=0.02)
+    assert report.clipped and report.fault is None
+    moved_camera = HandEye(he).increment_to_camera(backend.sent[-1][:3, 3] - [0.0495, 0, -0.1])
+    assert moved_camera[0] > 0 and abs(moved_camera[2]) < 1e-12 and abs(moved_camera[1]) < 1e-12
+    assert backend.sent[-1][0, 3] == pytest.approx(0.05)
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [
+        ("max_increment_m", 7.5),
+        ("max_tracking_error_m", 10.0),
+        ("workspace_max_m", (80.0, 80.0, -40.0)),
+    ],
+)
+def test_safety_limits_given_in_mm_are_refused(field: str, value: Any) -> None:
+    with pytest.raises(ValueError, match=f"{field}.*mm given"):
+        SafetyConfig(**{field: value})
