@@ -206,4 +206,14 @@ def run_main(argv: list[str]) -> int:
             print("dvrk run: interrupted, holding", file=sys.stderr)
         faults = plant.safety.fault_counts
         print(f"dvrk run: done; holds by reason: {dict(faults) or 'none'}", flush=True)
+        times = np.asarray(plant.cycle_times_s)
+        if times.size:
+            period = plant.control_period_s
+            late = int(np.sum(times > 1.5 * period))
+            print(
+                f"dvrk run: cycle time mean {times.mean():.3f} s, max {times.max():.3f} s "
+                f"(period {period:g} s; {late} of {times.size} over 1.5x the period, "
+                f"{plant.unsettled_cycles} not settled in time)",
+                flush=True,
+            )
     return 0

@@ -95,6 +95,9 @@ class DvrkPlant:
         self.settle_timeout_s = settle_timeout_s
         self.unsettled_cycles = 0
         """Cycles whose motion had not finished within settle_timeout_s."""
+        self.cycle_times_s: list[float] = []
+        """Time from one :meth:`apply` to the next (controller step included), s."""
+        self._last_apply: float | None = None
         self._p_d = None if desired_target_mm is None else np.asarray(desired_target_mm, float)
         self._clock = clock
         self._sleep = sleep
@@ -156,6 +159,9 @@ class DvrkPlant:
         if u.shape != (self.action_dim,):
             raise ValueError(f"u: expected shape ({self.action_dim},), got {u.shape}")
         t0 = self._clock()
+        if self._last_apply is not None:
+            self.cycle_times_s.append(t0 - self._last_apply)
+        self._last_apply = t0
         report = None
         if self.lost_frames >= self.lost_frames_to_hold:
             lost_reason = f"features lost for {self.lost_frames} frames"

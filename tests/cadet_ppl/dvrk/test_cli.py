@@ -75,6 +75,7 @@ def test_run_command_on_the_in_process_fake(
     )
     assert last < 0.3 * first
     assert "holds by reason: none" in out
+    assert "cycle time mean" in out and "of 19 over 1.5x the period" in out
 
 
 def test_run_command_reports_bad_config(tmp_path: Path) -> None:
