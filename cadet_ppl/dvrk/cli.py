@@ -102,9 +102,23 @@ def fake_main(argv: list[str]) -> int:
 
 
 def _load(path: Path) -> tuple[DvrkConfig, dict[str, Any]]:
+    """The adapter config and the ``[controller]`` table (top level or ``[dvrk.controller]``),
+    both validated before any robot connection is opened."""
+    from cadet_ppl.config import config_from_mapping
+
     data = read_toml(path)
     controller = data.pop("controller", {})
-    return dvrk_config_from_mapping(data.get("dvrk", data), source=str(path)), controller
+    section = data.get("dvrk", data)
+    if isinstance(section, dict) and "controller" in section and section is not data:
+        if controller:
+            raise ValueError(f"{path}: give [controller] or [dvrk.controller], not both")
+        section = dict(section)
+        controller = section.pop("controller")
+    if not isinstance(controller, dict):
+        raise ValueError(f"{path}: [controller] must be a table of CadetConfig fields")
+    if controller:
+        config_from_mapping(controller, source=f"{path} [controller]")  # ValueError: exit 2
+    return dvrk_config_from_mapping(section, source=str(path)), controller
 
 
 class ProportionalController:

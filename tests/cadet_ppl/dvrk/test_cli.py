@@ -109,3 +109,15 @@ def test_run_command_arm_not_ready_is_one_line_and_exit_1(
 def test_fake_command_refuses_bad_numbers(flag: str, value: str) -> None:
     with pytest.raises(ValueError, match=flag):
         fake_main([flag, value])
+
+
+@pytest.mark.parametrize("table", ["[controller]", "[dvrk]\n[dvrk.controller]"])
+def test_run_command_checks_the_controller_table_before_connecting(
+    tmp_path: Path, table: str
+) -> None:
+    """A bad [controller] (or [dvrk.controller]) field is refused before any robot link
+    opens (no [fake]: a real connection would be attempted otherwise)."""
+    cfg = tmp_path / "dvrk.toml"
+    cfg.write_text(f"{table}\nhorizon = 0\n")
+    with pytest.raises(ValueError, match="horizon"):
+        run_main(["--config", str(cfg), "--controller", "hold"])
