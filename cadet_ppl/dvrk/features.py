@@ -235,7 +235,7 @@ class LucasKanadeTracker:
     to re-acquire.
 
     Args:
-        n_points: points per region (fewer found → padded with NaN).
+        n_points: points per region (fewer trackable corners → ValueError at initialize).
         win_size: LK window (px). max_level: pyramid levels.
         fb_threshold_px: forward–backward error above which a point is lost.
         min_distance_px: minimum spacing of chosen corners.
@@ -270,12 +270,16 @@ class LucasKanadeTracker:
             minDistance=self.min_distance_px,
             mask=mask.astype(np.uint8) * 255,
         )
-        if corners is None or len(corners) == 0:
-            raise ValueError(f"LucasKanadeTracker: no trackable texture in the {what} region")
-        pts = np.full((self.n_points, 2), np.nan)
-        c = corners.reshape(-1, 2)[: self.n_points]
-        pts[: len(c)] = c
-        return pts
+        found = 0 if corners is None else len(corners)
+        if found < self.n_points:
+            # a NaN pad would be a lost point from frame 0, and a lost point holds the arm
+            # for the whole trial (points are never re-acquired)
+            raise ValueError(
+                f"LucasKanadeTracker: {found} trackable corners in the {what} region, "
+                f"n_points={self.n_points} needed (a larger or more textured region, "
+                "or fewer points)"
+            )
+        return corners.reshape(-1, 2)[: self.n_points].astype(float)
 
     def initialize(
         self, frame: NDArray[Any], proxy_mask: NDArray[np.bool_], target_mask: NDArray[np.bool_]

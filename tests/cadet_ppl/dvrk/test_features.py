@@ -10,6 +10,7 @@ import pytest
 from cadet_ppl.dvrk.features import (
     FeatureFrame,
     FeatureSource,
+    LucasKanadeTracker,
     PixelCalibration,
     PointTracker,
     RegionSegmenter,
@@ -106,8 +107,17 @@ def test_homography_calibration_and_errors() -> None:
     with pytest.raises(ValueError, match="mm_per_px"):
         PixelCalibration(mm_per_px=0.0)
     flat = np.full((120, 180), 100, np.uint8)
-    with pytest.raises(ValueError, match="no trackable texture"):
+    with pytest.raises(ValueError, match="0 trackable corners in the proxy region, n_points=8"):
         VideoFeatureSource([flat], PixelCalibration(), RegionSegmenter(PROXY, TARGET)).reset(0)
+    # fewer corners than points: refused, not padded with points lost from frame 0
+    four = flat.copy()
+    for x, y in ((20, 20), (60, 20), (20, 60), (60, 60)):
+        four[y : y + 8, x : x + 8] = 255
+    tracker = LucasKanadeTracker(n_points=40)  # four squares: about 16 corners
+    mask = np.zeros(flat.shape, bool)
+    mask[10:80, 10:80] = True
+    with pytest.raises(ValueError, match=r"\d+ trackable corners in the proxy region, n_points=40"):
+        tracker.initialize(four, mask, mask)
     with pytest.raises(ValueError, match="outside"):
         RegionSegmenter((0, 0, 500, 10), TARGET).segment(flat)
 
