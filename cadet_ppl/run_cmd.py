@@ -226,6 +226,7 @@ def main(argv: list[str]) -> int:
                 summary, rec = run_trial(
                     spec, plant=plant, on_cycle=_printer(args, viewer, requested)
                 )
+                viewer.flush()  # the last cycles (publish batches by its send interval)
                 _finish(args, summary, rec, plant, events)
                 print(
                     f"viewer open at {viewer.url} — Restart in the page, Ctrl-C to quit", flush=True

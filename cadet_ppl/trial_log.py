@@ -154,10 +154,33 @@ def load_trial(path: str | Path) -> TrialLog:
     missing = [c for c in REQUIRED_COLUMNS if c not in columns]
     if missing:
         raise ValueError(f"{npz}: missing column(s) {missing}")
-    summary: dict[str, Any] = {}
-    if (path / "summary.json").is_file():
-        summary = json.loads((path / "summary.json").read_text())
-    scene = None
-    if (path / "scene.json").is_file():
-        scene = json.loads((path / "scene.json").read_text())
+    n = len(columns["t"])
+    for name, col in columns.items():
+        if name in PER_TRIAL_ARRAYS:
+            continue
+        if col.ndim == 0 or len(col) != n:
+            got = "a scalar" if col.ndim == 0 else f"{len(col)} rows"
+            raise ValueError(f"{npz}: column {name!r} has {got}, expected {n} (one per cycle)")
+    belief = columns["belief"]
+    if belief.ndim != 2 or belief.shape[1] != 3:
+        raise ValueError(f"{npz}: column 'belief' has shape {belief.shape}, expected ({n}, 3)")
+    summary = _json_object(path / "summary.json", "summary.json") or {}
+    scene = _json_object(path / "scene.json", "scene.json")
     return TrialLog(columns=columns, summary=summary, scene=scene, path=path)
+
+
+PER_TRIAL_ARRAYS = ("p_desired",)
+"""Arrays of ``cycles.npz`` that are not per-cycle columns."""
+
+
+def _json_object(file: Path, name: str) -> dict[str, Any] | None:
+    """The JSON object in ``file`` (None when absent); ValueError when it is not one."""
+    if not file.is_file():
+        return None
+    try:
+        data = json.loads(file.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{file}: unreadable {name}: {exc}") from exc
+    if not isinstance(data, dict):
+        raise ValueError(f"{file}: {name} must be a JSON object, got {type(data).__name__}")
+    return data

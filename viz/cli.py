@@ -90,7 +90,11 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     from .viewer import ReplayViewer
 
-    viewer = ReplayViewer(log, host=args.host, port=args.port, autoplay=not args.no_autoplay)
+    try:
+        viewer = ReplayViewer(log, host=args.host, port=args.port, autoplay=not args.no_autoplay)
+    except ValueError as exc:  # a host it cannot listen on, no free port
+        print(f"cadet view: {exc}", file=sys.stderr)
+        return 2
     viewer.speed = float(args.speed)
     print(f"cadet view: {len(log)} cycles from {args.dir}; Ctrl-C to stop", flush=True)
     try:

@@ -26,7 +26,7 @@ from multiprocessing.connection import Client
 from pathlib import Path
 from typing import Any
 
-from .viewer import DEFAULT_MODES
+from .viewer import DEFAULT_MODES, bindable_port
 
 #: per-cycle keys kept for every frame (the scene snapshot only rides on sent ones)
 _LIGHT_KEYS = (
@@ -132,6 +132,7 @@ class LiveViewer:
         verbose: bool = True,
         start_timeout_s: float = 60.0,
     ) -> None:
+        port = bindable_port(host, port)  # ValueError before a process is started
         kwargs = dict(
             host=host,
             port=port,
@@ -177,6 +178,7 @@ class LiveViewer:
         self.published = 0
         self.sent_batches = 0
         self._pending: list[dict[str, Any]] = []
+        self._latest: dict[str, Any] | None = None  # the last published frame
         self._last_send = 0.0
         self._next_send = 0.0
         self._closed = False
@@ -199,6 +201,7 @@ class LiveViewer:
         light = {k: frame[k] for k in _LIGHT_KEYS if k in frame}
         self._pending.append(light)
         self.published += 1
+        self._latest = frame
         now = time.monotonic()
         if now >= self._next_send:
             # fixed cadence: a late send shortens the next interval instead of the rate
@@ -210,7 +213,12 @@ class LiveViewer:
             self._flush(now)
 
     def flush(self) -> None:
-        """Send what is pending now (``close`` does it too)."""
+        """Send what is pending now, the latest cycle's scene and summary with it
+        (``close`` does it too): a finished trial's last cycles reach the page."""
+        if self._pending and self._latest is not None:
+            for key in ("scene", "summary"):
+                if self._latest.get(key) is not None:
+                    self._pending[-1][key] = self._latest[key]
         self._flush(time.monotonic())
 
     def _flush(self, now: float) -> None:
@@ -231,6 +239,7 @@ class LiveViewer:
     def reset(self) -> None:
         """Forget the history (a new trial; a time reset in ``publish`` also does it)."""
         self._pending = []
+        self._latest = None
         self._send(("reset",))
 
     # -- events from the viewer -------------------------------------------------------------

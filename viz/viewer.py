@@ -11,6 +11,7 @@ a slow or absent browser never slows the control loop.
 
 from __future__ import annotations
 
+import errno
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -23,6 +24,35 @@ from .scene_adapter import adapt_scene
 from .timeline import LiveTimeline, LogTimeline
 
 DEFAULT_MODES = ("decoupled", "coupled", "blocked")
+
+
+def bindable_port(host: str, port: int) -> int:
+    """``port`` if it can be bound on ``host``, else the next free one; ValueError otherwise.
+
+    Checked before viser starts: viser waits forever when a bind fails with anything
+    but "address in use" (an address that is not this machine's, a host that does
+    not resolve), and counts past 65535 when the last ports are taken.
+    """
+    import socket
+
+    if isinstance(port, bool) or not isinstance(port, int) or not 0 <= port <= 65535:
+        raise ValueError(f"--port={port!r}: expected an integer in [0, 65535]")
+    try:
+        infos = socket.getaddrinfo(host, None, type=socket.SOCK_STREAM)
+    except (OSError, UnicodeError) as exc:
+        raise ValueError(f"--host={host!r}: does not resolve ({exc})") from exc
+    family, _, _, _, addr = infos[0]
+    for candidate in [0] if port == 0 else range(port, 65536):
+        with socket.socket(family, socket.SOCK_STREAM) as sock:
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            try:
+                sock.bind((addr[0], candidate, *addr[2:]))
+            except OSError as exc:
+                if exc.errno == errno.EADDRINUSE:
+                    continue
+                raise ValueError(f"--host={host!r}: cannot listen there ({exc})") from exc
+            return int(candidate)
+    raise ValueError(f"--port={port}: it and every port above it are taken")
 
 
 class _Viewer:
@@ -46,6 +76,8 @@ class _Viewer:
 
         from .panel import SPEEDS, Panel
         from .scene_view import SceneView
+
+        port = bindable_port(host, port)
 
         self.timeline = timeline
         self.live = live

@@ -6,6 +6,7 @@ import socket
 import time
 
 import numpy as np
+import pytest
 
 from cadet_ppl.trial_log import load_trial
 from viz import cli
@@ -125,3 +126,48 @@ def test_process_viewer_batches_frames_and_draws():
         v.close()
         v.close()
     assert v._proc.returncode is not None
+
+
+def test_flush_sends_the_last_cycles_with_their_scene():
+    """A finished trial's last cycles reach the page: flush sends what is pending and
+    the latest cycle's scene with it (publish attaches scenes only at its send times)."""
+    v = LiveViewer(host="127.0.0.1", port=0, verbose=False, scene_hz=0.01)
+    sent = []
+    try:
+        real_send = v._send
+        v._send = lambda msg: (sent.append(msg), real_send(msg))
+        frames = synthetic_frames(12)
+        for f in frames:
+            v.publish(f)
+        v.flush()
+        batches = [m[1] for m in sent if m[0] == "frames"]
+        last = batches[-1][-1]
+        assert sum(len(b) for b in batches) == 12 and last["t"] == frames[-1]["t"]
+        assert last.get("scene") is frames[-1]["scene"]
+    finally:
+        v.close()
+
+
+def test_unusable_host_or_ports_are_refused_at_once(trial_dir, capsys):
+    """viser waits forever on a bind that fails with anything but "in use": the host is
+    checked first (exit 2, one line), and a taken last port does not count past 65535."""
+    import socket
+
+    from viz.viewer import bindable_port
+
+    for host in ("no.such.host.invalid", "10.254.254.254"):
+        t0 = time.monotonic()
+        assert cli.main([str(trial_dir), "--host", host, "--duration", "0"]) == 2
+        assert "--host=" in capsys.readouterr().err and time.monotonic() - t0 < 10
+        with pytest.raises(ValueError, match="--host"):
+            LiveViewer(host=host, port=0, verbose=False)
+    with socket.socket() as busy:
+        busy.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            busy.bind(("127.0.0.1", 65535))
+        except OSError:
+            pytest.skip("port 65535 not bindable here")
+        busy.listen()
+        with pytest.raises(ValueError, match="every port above it are taken"):
+            bindable_port("127.0.0.1", 65535)
+    assert bindable_port("127.0.0.1", 0) == 0
