@@ -27,6 +27,9 @@ A trial directory written by ``cadet run --out DIR`` holds:
     dtr            (N,)         ground truth: this cycle's DTR α_t
     contact_force  (N,)         ground truth: target–obstacle contact force (sim units)
     scene_nodes    (N, K, 2)    optional: all soft-body node positions (for replay)
+    adhesion_broken (N, A)      optional: which adhesion springs are broken (replay)
+    obstacle_present (N,)       optional: the obstacle is in the scene (replay; its
+                                geometry is ``obstacles_seen`` in ``scene.json``)
     ============== ============ ====================================================
 
     plus ``p_desired`` (n_p,) and the static ``scene.json`` topology (springs,
@@ -76,6 +79,8 @@ class TrialRecorder:
 
     def __init__(self) -> None:
         self.rows: list[dict[str, Any]] = []
+        self.scene_extra: dict[str, Any] = {}
+        """Added to ``scene.json`` when written (e.g. ``obstacles_seen``)."""
 
     def append(self, **row: Any) -> None:
         self.rows.append(row)
@@ -111,7 +116,7 @@ class TrialRecorder:
             np.savez_compressed(fh, **cols)  # type: ignore[arg-type]
         tmp.replace(out / "cycles.npz")
         if scene is not None:
-            _write_json(out / "scene.json", scene)
+            _write_json(out / "scene.json", {**scene, **self.scene_extra})
         _write_json(out / "summary.json", summary)
         return out
 

@@ -306,8 +306,9 @@ def snapshot_from_log(
     replace the static node positions (proxy nodes first, then target nodes), and
     with them the adhesion endpoints, stretch and the grasper position; features
     come from the ``g`` / ``p`` columns, the command from ``u``. Optional columns
-    ``adhesion_stretch`` / ``adhesion_broken`` (N, A) override the adhesion state
-    (otherwise ``broken`` is the static snapshot's, i.e. the trial's end state).
+    ``adhesion_stretch`` / ``adhesion_broken`` (N, A) override the adhesion state,
+    and ``obstacle_present`` (N,) shows or hides ``obstacles_seen`` (otherwise
+    both are the static snapshot's, i.e. the trial's end state).
     """
     snap: dict[str, Any] = dict(static or {})
     nodes = columns.get("scene_nodes")
@@ -333,6 +334,10 @@ def snapshot_from_log(
         for col, key in (("adhesion_stretch", "stretch"), ("adhesion_broken", "broken")):
             if col in columns and i < len(columns[col]):
                 snap["adhesion"] = adh = {**adh, key: np.asarray(columns[col][i])}
+    present = columns.get("obstacle_present")
+    if present is not None and i < len(present):
+        seen = (static or {}).get("obstacles_seen") or (static or {}).get("obstacles") or []
+        snap["obstacles"] = list(seen) if bool(present[i]) else []
     for col, key in (("g", "proxy_features"), ("p", "target_features"), ("u", "u")):
         if col in columns and i < len(columns[col]):
             snap[key] = np.asarray(columns[col][i], dtype=float)

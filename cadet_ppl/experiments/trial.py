@@ -209,6 +209,7 @@ def run_trial(
         if spec.record_scene and hasattr(plant, "scene_snapshot"):
             snapshot = plant.scene_snapshot()
             row["scene_nodes"] = _scene_nodes(snapshot)
+            _record_scene_state(row, snapshot, rec)
         rec.append(**row)
         if on_cycle is not None:
             on_cycle(row, snapshot)
@@ -252,6 +253,21 @@ def _still_converging(errors: list[float], window: int, eps_mm: float) -> bool:
         return False
     before, now = errors[-window - 1], errors[-1]
     return bool(math.isfinite(before) and math.isfinite(now) and before - now > eps_mm)
+
+
+def _record_scene_state(row: dict[str, Any], snap: dict[str, Any], rec: TrialRecorder) -> None:
+    """The scene state that changes during a trial, for the replay: which adhesion
+    springs are broken and whether the obstacle is there, each cycle (``scene.json``
+    is the trial's end state); the obstacle's geometry once, from the first cycle
+    that has it (``obstacles_seen`` in ``scene.json``)."""
+    adhesion = snap.get("adhesion")
+    if isinstance(adhesion, dict) and adhesion.get("broken") is not None:
+        row["adhesion_broken"] = np.asarray(adhesion["broken"], dtype=bool)
+    obstacles = snap.get("obstacles")
+    if obstacles is not None:
+        row["obstacle_present"] = bool(len(obstacles))
+        if len(obstacles) and "obstacles_seen" not in rec.scene_extra:
+            rec.scene_extra["obstacles_seen"] = list(obstacles)
 
 
 def _scene_nodes(snap: dict[str, Any]) -> np.ndarray:

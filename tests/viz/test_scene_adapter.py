@@ -66,3 +66,30 @@ def test_snapshot_from_log_replays_nodes_and_stretch(trial_dir):
     assert np.all(last.adhesion_stretch > 1.0)
     np.testing.assert_allclose(last.proxy_features.ravel(), log["g"][-1])
     np.testing.assert_allclose(last.command, log["u"][-1])
+
+
+def test_replay_shows_the_obstacle_and_adhesion_of_each_cycle(tmp_path):
+    """A transient block and an adhesion failure replayed: the obstacle appears and goes,
+    and springs break, at the cycles they did (scene.json alone is the end state)."""
+    from cadet_ppl.run_cmd import main as run_main
+    from cadet_ppl.trial_log import load_trial
+    from viz.scene_adapter import snapshot_from_log
+
+    block, fail = tmp_path / "block", tmp_path / "fail"
+    common = ["--seed", "3", "--max-cycles", "40", "--quiet"]
+    assert (
+        run_main([*common, "--obstacle-at", "1.2", "--release-at", "3", "--out", str(block)]) == 0
+    )
+    assert run_main([*common, "--adhesion-failure-at", "1.5", "--out", str(fail)]) == 0
+    log = load_trial(block)
+    t, engaged = log.columns["t"], log.columns["engaged"]
+    shown = [bool(snapshot_from_log(log.scene, log.columns, i)["obstacles"]) for i in range(len(t))]
+    assert not any(s for s, tk in zip(shown, t) if tk < 1.2 - 1e-9)
+    assert any(s for s, tk in zip(shown, t) if 1.2 <= tk < 3.0) and not shown[-1]
+    assert all(s for s, e in zip(shown, engaged) if e)  # engaged only with an obstacle drawn
+    log = load_trial(fail)
+    broken = [
+        np.asarray(snapshot_from_log(log.scene, log.columns, i)["adhesion"]["broken"]).any()
+        for i in range(len(log))
+    ]
+    assert not broken[0] and broken[-1]
