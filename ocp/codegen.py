@@ -43,7 +43,7 @@ from ocp.casadi_model import (
     symbolic_qp,
     unconstrained_solution,
 )
-from ocp.ipm import interior_point_qp
+from ocp.ipm import interior_point_qp, stacked_rows
 from ocp.problem import MPCProblem, parameter_size
 
 __all__ = [
@@ -93,18 +93,7 @@ def build_function(n_p: int, m: int, horizon: int, n_g: int = 0) -> ca.Function:
     qp_box = ca.conic("qp_box", "qrqp", {"h": qp.H.sparsity(), "a": ca.Sparsity(0, nx)}, _QRQP_OPTS)
     if n_g:
         # qrqp stalls at the degenerate vertices of the strain rows: ocp.ipm
-        rows = ca.Function(
-            "full_rows",
-            [qp.p],
-            [
-                qp.H,
-                qp.f,
-                ca.vertcat(ca.SX.eye(nx), qp.A),
-                ca.vertcat(qp.lbx, qp.lba),
-                ca.vertcat(qp.ubx, qp.uba),
-            ],
-        )
-        x2, lam2 = interior_point_qp(*rows(P))
+        x2, lam2 = interior_point_qp(*stacked_rows(qp)(P))
         out2 = ca.vertcat(x2, lam2[:nx], lam2[nx:], 2)
     else:
         qp_full = ca.conic(

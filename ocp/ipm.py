@@ -19,9 +19,11 @@ not stop it. Its answer is not exact: the caller checks the KKT residual.
 
 from __future__ import annotations
 
+from typing import Any
+
 import casadi as ca
 
-__all__ = ["ITERATIONS", "FREEZE_TOL", "STEP_FRACTION", "interior_point_qp"]
+__all__ = ["ITERATIONS", "FREEZE_TOL", "STEP_FRACTION", "interior_point_qp", "stacked_rows"]
 
 ITERATIONS = 30
 """Unrolled iterations (Mehrotra's method typically needs 10–20 here)."""
@@ -135,3 +137,21 @@ def _iteration_function(nx: int, nr: int, c_sp: ca.Sparsity) -> ca.Function:
     final = _converged_function(nx, nr, c_sp)(*args)
     out = ca.if_else(final, state, stepped, True)
     return ca.Function("ipm_iteration", args, [out[:nx], out[nx : nx + n], out[nx + n :]])
+
+
+def stacked_rows(qp: Any) -> ca.Function:
+    """``p -> (H, f, C, lb, ub)`` of a :class:`~ocp.casadi_model.SymbolicQP`: its command
+    box as the first rows of C (identity), then its rows A — the form
+    :func:`interior_point_qp` takes."""
+    nx = qp.H.shape[0]
+    return ca.Function(
+        "stacked_rows",
+        [qp.p],
+        [
+            qp.H,
+            qp.f,
+            ca.vertcat(ca.SX.eye(nx), qp.A),
+            ca.vertcat(qp.lbx, qp.lba),
+            ca.vertcat(qp.ubx, qp.uba),
+        ],
+    )

@@ -10,7 +10,7 @@ from ocp import make_planner
 from ocp.casadi_model import kkt_residual, symbolic_qp
 from ocp.codegen import build_function
 from ocp.instances import problem_set
-from ocp.ipm import interior_point_qp
+from ocp.ipm import interior_point_qp, stacked_rows
 from ocp.problem import flat_parameters
 
 
@@ -73,17 +73,7 @@ def test_kkt_of_the_answer_is_checked():
     n_p, m, T, n_g = 4, 2, 6, 3
     qp = symbolic_qp(n_p, m, T, n_g)
     nx = T * m
-    rows = ca.Function(
-        "rows",
-        [qp.p],
-        [
-            qp.H,
-            qp.f,
-            ca.vertcat(ca.SX.eye(nx), qp.A),
-            ca.vertcat(qp.lbx, qp.lba),
-            ca.vertcat(qp.ubx, qp.uba),
-        ],
-    )
+    rows = stacked_rows(qp)
     P = ca.MX.sym("P", qp.p.shape[0])
     xs, lx, la = ca.SX.sym("x", nx), ca.SX.sym("lx", nx), ca.SX.sym("la", qp.A.shape[0])
     kkt = ca.Function("kkt", [qp.p, xs, lx, la], [kkt_residual(qp, xs, lx, la)])

@@ -43,17 +43,23 @@ def test_fake_command_rejects_bad_address() -> None:
         fake_main(["--send-to", "nohost"])
 
 
-def test_run_command_on_the_in_process_fake(
-    tmp_path: Path, monkeypatch: Any, h: Any, capsys: Any
-) -> None:
+def _fake_run_config(tmp_path: Path, monkeypatch: Any, h: Any, top: str, tables: str) -> Path:
+    """A dvrk.toml for the in-process fake driving a linear test scene."""
     import sim2d
 
     monkeypatch.setattr(sim2d, "make_env", lambda **kw: h.LinearScene(kw["mode"]), raising=False)
     cfg = tmp_path / "dvrk.toml"
     cfg.write_text(
-        "control_period_s = 0.03\n[streamer]\nclient_port = 0\nrate_hz = 200.0\n"
-        "[safety]\nstale_after_periods = 40.0\n[fake]\nenabled = true\n"
+        f"control_period_s = 0.03\n{top}[streamer]\nclient_port = 0\nrate_hz = 200.0\n"
+        f"{tables}[fake]\nenabled = true\n"
     )
+    return cfg
+
+
+def test_run_command_on_the_in_process_fake(
+    tmp_path: Path, monkeypatch: Any, h: Any, capsys: Any
+) -> None:
+    cfg = _fake_run_config(tmp_path, monkeypatch, h, "", "[safety]\nstale_after_periods = 40.0\n")
     assert (
         run_main(
             [
@@ -89,14 +95,12 @@ def test_run_command_arm_not_ready_is_one_line_and_exit_1(
     tmp_path: Path, monkeypatch: Any, h: Any, capsys: Any
 ) -> None:
     """A workspace that does not contain the arm: one error line, exit 1, no traceback."""
-    import sim2d
-
-    monkeypatch.setattr(sim2d, "make_env", lambda **kw: h.LinearScene(kw["mode"]), raising=False)
-    cfg = tmp_path / "dvrk.toml"
-    cfg.write_text(
-        "control_period_s = 0.03\nready_timeout_s = 0.2\n[streamer]\nclient_port = 0\n"
-        "rate_hz = 200.0\n[safety]\nworkspace_min_m = [0.5, 0.5, 0.5]\n"
-        "workspace_max_m = [0.6, 0.6, 0.6]\n[fake]\nenabled = true\n"
+    cfg = _fake_run_config(
+        tmp_path,
+        monkeypatch,
+        h,
+        "ready_timeout_s = 0.2\n",
+        "[safety]\nworkspace_min_m = [0.5, 0.5, 0.5]\nworkspace_max_m = [0.6, 0.6, 0.6]\n",
     )
     assert run_main(["--config", str(cfg), "--controller", "hold", "--cycles", "1"]) == 1
     err = capsys.readouterr().err
