@@ -33,12 +33,15 @@ class CartesianPose:
         timestamp: the robot's own timestamp (s, its clock).
         valid: the robot's ``Valid`` flag (False e.g. before homing).
         received_at: local ``time.monotonic()`` at arrival (s).
+        reference_frame: the reading's ``ReferenceFrame`` name ("" when the link
+            does not report one).
     """
 
     pose: NDArray[np.float64]
     timestamp: float
     valid: bool
     received_at: float
+    reference_frame: str = ""
 
     @property
     def translation(self) -> NDArray[np.float64]:

@@ -23,6 +23,7 @@ Example ``dvrk.toml`` (every key is optional; shown with its default)::
     workspace_max_m = [0.08, 0.08, -0.04]
     stale_after_periods = 5.0
     max_tracking_error_m = 0.01
+    reference_frame = ""          # "" = the first pose's ReferenceFrame
 
     [hand_eye]                   # camera frame -> arm base frame (m)
     base_from_camera = [[1,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]
@@ -145,9 +146,14 @@ class SafetyConfig:
     """Measurements older than this many streamer periods are stale → hold."""
     max_tracking_error_m: float = 0.01
     """|measured_cp − setpoint_cp| beyond this (m) is a fault → hold."""
+    reference_frame: str = ""
+    """The ``ReferenceFrame`` the poses must be in (the arm's base frame, e.g.
+    "PSM1_base"); "" = the first one received. A pose in another frame holds:
+    the workspace box and the hand-eye transform are in this frame."""
 
     def __post_init__(self) -> None:
         _positive(self, "max_increment_m", "stale_after_periods", "max_tracking_error_m")
+        _str(self, "reference_frame")
         _vec(self, "workspace_min_m", 3)
         _vec(self, "workspace_max_m", 3)
         # metres: a value in mm passes every other check and moves the arm 1000× too far

@@ -4,8 +4,9 @@ Every command passes through :meth:`SafetyLayer.step_camera`, which
 
 1. refuses to move unless the arm is ENABLED, homed and not busy, and its
    ``measured_cp``/``setpoint_cp`` are valid, fresh (younger than
-   ``stale_after_periods`` streamer periods, device timestamp advancing), within
-   ``max_tracking_error_m`` of each other and inside the workspace;
+   ``stale_after_periods`` streamer periods, device timestamp advancing), in the
+   expected ``ReferenceFrame`` (``reference_frame``, else the first one seen),
+   within ``max_tracking_error_m`` of each other and inside the workspace;
 2. maps the camera-frame increment to the base frame with the hand-eye
    transform (:class:`HandEye`);
 3. clamps its translation to ``max_increment_m`` and keeps the target inside
@@ -175,6 +176,7 @@ class SafetyLayer:
         self._sleep = sleep
         self._lo = np.asarray(config.workspace_min_m, dtype=float)
         self._hi = np.asarray(config.workspace_max_m, dtype=float)
+        self._frame = config.reference_frame
         self._goal: NDArray[np.float64] | None = None
         self._recent: deque[tuple[float, NDArray[np.float64]]] = deque()
         self._ts: tuple[float, float] | None = None  # (device timestamp, local time it changed)
@@ -210,6 +212,12 @@ class SafetyLayer:
             if age > self.stale_after_s:
                 return f"{name} stale ({1000 * age:.0f} ms old)"
         assert meas is not None and sp is not None
+        for name, reading in (("measured_cp", meas), ("setpoint_cp", sp)):
+            frame = reading.reference_frame
+            if frame and not self._frame:
+                self._frame = frame  # "" configured: the first frame received
+            if frame and frame != self._frame:
+                return f"{name} in frame {frame!r}, not {self._frame!r}"
         if self._ts is None or meas.timestamp != self._ts[0]:
             self._ts = (meas.timestamp, now)
         elif now - self._ts[1] > self.stale_after_s:

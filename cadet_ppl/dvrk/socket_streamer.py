@@ -155,7 +155,7 @@ class SocketStreamerBackend:
         out: dict[str, Any] = {}
         for name, payload in message.items():
             if name in POSE_COMMANDS:
-                out[name] = wire.parse_pose(payload, name)
+                out[name] = (*wire.parse_pose(payload, name), wire.reference_frame(payload))
             elif name == "operating_state":
                 out[name] = wire.parse_state(payload, name)
             elif name in MESSAGE_EVENTS:
@@ -176,9 +176,13 @@ class SocketStreamerBackend:
         item = self.latest(name)
         if item is None:
             return None
-        (pose, timestamp, valid), arrived = item
+        (pose, timestamp, valid, frame), arrived = item
         return CartesianPose(
-            pose=pose.copy(), timestamp=timestamp, valid=valid, received_at=arrived
+            pose=pose.copy(),
+            timestamp=timestamp,
+            valid=valid,
+            received_at=arrived,
+            reference_frame=frame,
         )
 
     def measured_cp(self) -> CartesianPose | None:

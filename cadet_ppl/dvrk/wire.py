@@ -193,6 +193,12 @@ def state_payload(state: str, *, is_homed: bool, is_busy: bool, timestamp: float
     }
 
 
+def reference_frame(payload: Any) -> str:
+    """A pose payload's ``ReferenceFrame`` name ("" when absent or not a string)."""
+    frame = payload.get("ReferenceFrame") if isinstance(payload, dict) else None
+    return frame if isinstance(frame, str) else ""
+
+
 def parse_state(payload: Any, what: str = "operating_state") -> tuple[str, bool, bool]:
     """``(state, is_homed, is_busy)`` from a ``prmOperatingState`` payload."""
     obj = _object(payload, what)

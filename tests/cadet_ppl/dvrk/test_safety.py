@@ -335,3 +335,36 @@ def test_workspace_clip_keeps_the_commanded_direction() -> None:
 def test_safety_limits_given_in_mm_are_refused(field: str, value: Any) -> None:
     with pytest.raises(ValueError, match=f"{field}.*mm given"):
         SafetyConfig(**{field: value})
+
+
+def test_a_pose_in_another_reference_frame_holds() -> None:
+    """The workspace box and the hand-eye transform are in the base frame: a pose that
+    reports another ReferenceFrame (e.g. the camera's, ECM) holds the arm."""
+    import dataclasses
+
+    clock = Clock()
+    backend = StubBackend(clock)
+    frames = {"measured": "PSM1_base", "setpoint": "PSM1_base"}
+    backend.measured_cp = lambda: dataclasses.replace(  # type: ignore[method-assign]
+        StubBackend._cp(backend, backend.measured), reference_frame=frames["measured"]
+    )
+    backend.setpoint_cp = lambda: dataclasses.replace(  # type: ignore[method-assign]
+        StubBackend._cp(backend, backend.pose), reference_frame=frames["setpoint"]
+    )
+    layer = SafetyLayer(
+        backend, CFG, HandEye(np.eye(4)), streamer_rate_hz=100.0, clock=clock, sleep=clock.sleep
+    )
+    assert layer.step_camera(np.array([0.001, 0.0, 0.0]), duration_s=0.02).fault is None
+    frames["measured"] = "ECM"
+    report = layer.step_camera(np.array([0.001, 0.0, 0.0]), duration_s=0.02)
+    assert report.fault == "measured_cp in frame 'ECM', not 'PSM1_base'" and report.sent == 0
+    strict = SafetyLayer(
+        backend,
+        dataclasses.replace(CFG, reference_frame="PSM2_base"),
+        HandEye(np.eye(4)),
+        streamer_rate_hz=100.0,
+        clock=clock,
+        sleep=clock.sleep,
+    )
+    frames["measured"] = "PSM1_base"
+    assert "not 'PSM2_base'" in strict.step_camera(np.zeros(3), duration_s=0.02).fault
