@@ -124,17 +124,25 @@ def _load(path: Path) -> tuple[DvrkConfig, dict[str, Any]]:
 class ProportionalController:
     """Link check: u = −gain · mean target error (camera frame), bounded by u_max."""
 
-    def __init__(self, desired_target: np.ndarray, u_max_mm: float, gain: float = 0.5) -> None:
+    def __init__(
+        self, desired_target: np.ndarray, u_max_mm: float, gain: float = 0.5, action_dim: int = 2
+    ) -> None:
         self.p_d = np.asarray(desired_target, dtype=float).reshape(-1, 2)
         self.u_max_mm = u_max_mm
         self.gain = gain
+        self.action_dim = action_dim
 
     def step(self, obs: Any) -> np.ndarray:
-        """One command (mm); zero on lost features."""
+        """One command (mm, ``action_dim``: the image-plane error drives x, y; any
+        further axis is held at 0); zero on lost features."""
+        u = np.zeros(self.action_dim)
         p = np.asarray(obs.target_features, dtype=float).reshape(-1, 2)
         if np.isnan(p).any():
-            return np.zeros(2)
-        return np.clip(-self.gain * (p - self.p_d).mean(axis=0), -self.u_max_mm, self.u_max_mm)
+            return u
+        k = min(2, self.action_dim)
+        step = -self.gain * (p - self.p_d).mean(axis=0)
+        u[:k] = np.clip(step[:k], -self.u_max_mm, self.u_max_mm)
+        return u
 
 
 def _cadet(plant: Any, obs: Any, table: dict[str, Any], seed: int) -> Any:
@@ -182,7 +190,9 @@ def run_main(argv: list[str]) -> int:
         if args.controller == "cadet":
             ctrl = _cadet(plant, obs, controller_table, args.seed)
         elif args.controller == "proportional":
-            ctrl = ProportionalController(plant.desired_target, plant.u_max_mm)
+            ctrl = ProportionalController(
+                plant.desired_target, plant.u_max_mm, action_dim=plant.action_dim
+            )
         else:
             ctrl = None
         p_d = plant.desired_target

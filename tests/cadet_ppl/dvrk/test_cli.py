@@ -8,6 +8,7 @@ import threading
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 from cadet_ppl.dvrk.cli import fake_main, run_main
@@ -125,3 +126,17 @@ def test_run_command_checks_the_controller_table_before_connecting(
     cfg.write_text(f"{table}\nhorizon = 0\n")
     with pytest.raises(ValueError, match="horizon"):
         run_main(["--config", str(cfg), "--controller", "hold"])
+
+
+def test_proportional_link_check_follows_the_action_dimension() -> None:
+    from types import SimpleNamespace
+
+    from cadet_ppl.dvrk.cli import ProportionalController
+
+    p_d = np.zeros(4)
+    obs = SimpleNamespace(target_features=np.array([2.0, -4.0, 2.0, -4.0]))
+    for dim, expected in ((2, [-1.0, 2.0]), (3, [-1.0, 2.0, 0.0])):
+        u = ProportionalController(p_d, 5.0, action_dim=dim).step(obs)
+        np.testing.assert_allclose(u, expected)
+    lost = SimpleNamespace(target_features=np.array([np.nan, 0.0, 0.0, 0.0]))
+    assert ProportionalController(p_d, 5.0, action_dim=3).step(lost).shape == (3,)
