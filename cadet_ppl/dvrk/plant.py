@@ -266,13 +266,30 @@ def _feature_source(
     return source, []
 
 
+def _follow_arm(config: DvrkConfig) -> dict[str, float]:
+    """sim2d grasper limits that never clip what the fake arm did (scene overrides).
+
+    The scene is driven by the arm's measured motion; with its own limits (5 mm a
+    cycle, ±40 mm) it clipped motions the safety layer allowed (up to
+    ``max_increment_m`` a cycle, anywhere in the workspace box), and the scene's
+    grasp offset drifted from the arm's. The arm's limits are the ones that hold.
+    """
+    s = config.safety
+    box = np.subtract(s.workspace_max_m, s.workspace_min_m)
+    return {
+        "grasper__u_max_mm": 1000.0 * s.max_increment_m,
+        "grasper__workspace_mm": 1000.0 * float(np.linalg.norm(box)),
+    }
+
+
 def open_dvrk_session(config: DvrkConfig, *, scene: Any = None) -> DvrkSession:
     """Build backend, safety layer, feature source and plant from ``config``.
 
     With ``[fake] enabled``, an in-process :class:`~cadet_ppl.dvrk.fake.FakeSocketStreamer`
     on 127.0.0.1 plays the arm (powered on and homed as an operator would) and drives
-    ``scene`` (default ``sim2d.make_env(scenario, mode=mode, seed=seed)``); its scene
-    frame is the camera frame of the configured hand-eye transform.
+    ``scene`` (default ``sim2d.make_env(scenario, mode=mode, seed=seed)`` with grasper
+    limits that follow the arm's, :func:`_follow_arm`); its scene frame is the camera
+    frame of the configured hand-eye transform.
     """
     from cadet_ppl.dvrk.fake import FakeSocketStreamer, NetworkConditions
     from cadet_ppl.dvrk.socket_streamer import SocketStreamerBackend
@@ -307,7 +324,9 @@ def open_dvrk_session(config: DvrkConfig, *, scene: Any = None) -> DvrkSession:
                     import sim2d
 
                     f = config.features
-                    scene = sim2d.make_env(scenario=f.scenario, mode=f.mode, seed=f.seed)
+                    scene = sim2d.make_env(
+                        scenario=f.scenario, mode=f.mode, seed=f.seed, **_follow_arm(config)
+                    )
                 base_from_camera = np.asarray(config.hand_eye.base_from_camera, dtype=float)
                 link = fake.attach_scene(scene, np.linalg.inv(base_from_camera))
         features, more = _feature_source(config, link)

@@ -128,3 +128,32 @@ def test_reset_fails_with_the_reason_when_the_arm_is_not_ready(rig_factory: Any,
     plant.ready_timeout_s = 0.2
     with pytest.raises(RuntimeError, match="arm DISABLED"):
         plant.reset_plant(0)
+
+
+def test_the_fake_scene_follows_the_arm_beyond_the_scenes_own_limits() -> None:
+    """The in-process fake's sim2d scene gets the arm's limits: motions the safety layer
+    allows (5.3 mm a cycle at the defaults, more than sim2d's 5 mm) reach the scene
+    unclipped, so the scene's grasp offset stays the arm's."""
+    from cadet_ppl.dvrk.config import dvrk_config_from_mapping
+    from cadet_ppl.dvrk.plant import open_dvrk_session
+
+    config = dvrk_config_from_mapping(
+        {
+            "control_period_s": 0.03,
+            "streamer": {"client_port": 0, "rate_hz": 200.0},
+            "safety": {"stale_after_periods": 40.0},
+            "fake": {"enabled": True},
+        }
+    )
+    with open_dvrk_session(config) as session:
+        plant = session.plant
+        plant.reset_plant(0)
+        scene = plant.features.link.scene
+        assert scene.u_max_mm == pytest.approx(7.5) and scene.workspace_mm > 150
+        u = np.array([plant.u_max_mm, 0.0])  # 5.30 mm, above sim2d's default bound
+        for _ in range(4):
+            _, info = plant.apply(u)
+            assert info["hold_reason"] is None
+        arm = plant._grasp_offset_mm()
+        assert arm[0] > 4 * 5.0 + 0.5  # beyond what a 5 mm scene bound would allow
+        np.testing.assert_allclose(scene.scene_snapshot()["grasp_offset_mm"], arm, atol=0.3)
