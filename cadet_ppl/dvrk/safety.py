@@ -17,9 +17,10 @@ Every command passes through :meth:`SafetyLayer.step_camera`, which
    integrated), with the setpoint rotation re-orthonormalised and kept fixed;
 5. spreads it over the control period as ``servo_cp`` goals at the streamer
    rate, re-checking 1 before each one, and holds before sending a goal farther
-   than ``max_increment_m`` from the robot's streamed setpoint (the arm is not
-   following: lost goals, a stalled link), so no goal the arm receives jumps
-   further than one cycle's limit.
+   than ``max_increment_m`` from where the arm's setpoint may be (the streamed
+   setpoint, or a goal sent after the one it echoes, which may have arrived
+   since: the arm is not following, through lost goals or a stalled link), so
+   no goal the arm receives jumps further than one cycle's limit.
 
 Staleness gets one grace window (``stale_after_periods``) at the start of a
 cycle before it counts as a fault: after a long controller step the receive
@@ -62,6 +63,8 @@ ECHO_TOLERANCE_M = 2e-4
 """How close the streamed setpoint must be to a recent goal to count as its echo (m)."""
 ECHO_HISTORY_S = 1.0
 """How far back goals are remembered for the echo test (s)."""
+_ROUNDING_M = 1e-9
+"""Slack of the per-goal distance checks (a saturated step is max_increment_m long)."""
 _AGE = re.compile(r" \(\d+ ms old\)")
 
 
@@ -179,6 +182,7 @@ class SafetyLayer:
         self._frame = config.reference_frame
         self._goal: NDArray[np.float64] | None = None
         self._recent: deque[tuple[float, NDArray[np.float64]]] = deque()
+        self._sent: deque[tuple[float, NDArray[np.float64]]] = deque()  # kept over holds
         self._ts: tuple[float, float] | None = None  # (device timestamp, local time it changed)
         self.faults: list[Fault] = []
         """Every change of hold reason, in order."""
@@ -255,7 +259,11 @@ class SafetyLayer:
             log.warning("%s: HOLD — %s", getattr(self.backend, "arm", "arm"), reason)
         self.holding = key
 
-    def _start_goal(self) -> NDArray[np.float64]:
+    def _start_goal(self, step_m: float) -> NDArray[np.float64]:
+        """Where this cycle's goals start: the last goal (the arm is following it) or
+        the robot's setpoint. The last goal only while it and this cycle's whole
+        increment (``step_m`` long) stay within ``max_increment_m`` of the setpoint,
+        so that the first goal already passes the per-goal check."""
         sp = self.backend.setpoint_cp()
         assert sp is not None
         now = self._clock()
@@ -265,7 +273,7 @@ class SafetyLayer:
             sent = np.array([p for _, p in self._recent])
             echo = np.min(np.linalg.norm(sent - sp.translation, axis=1)) <= ECHO_TOLERANCE_M
             lag = float(np.linalg.norm(self._goal[:3, 3] - sp.translation))
-            if echo and lag <= self.config.max_increment_m:
+            if echo and lag + step_m <= self.config.max_increment_m + _ROUNDING_M:
                 return self._goal
             log.info(
                 "%s: setpoint_cp is not a recent goal; re-synchronising",
@@ -274,6 +282,27 @@ class SafetyLayer:
         self._recent.clear()
         self._recent.append((now, sp.translation.copy()))  # the base of the coming goals
         return make_pose(orthonormalize(sp.rotation), sp.translation)
+
+    def _farthest(self, goal_m: NDArray[np.float64]) -> float:
+        """The largest distance from ``goal_m`` to where the arm's setpoint may be now.
+
+        That is the streamed setpoint, or any goal sent after the one it echoes: the
+        stream is a round trip old, so those may have arrived since (after a hold or a
+        re-synchronisation too; this history is not cleared). With no echo among the
+        last ``ECHO_HISTORY_S`` of goals, any of them may have arrived.
+        """
+        sp = self.backend.setpoint_cp()
+        assert sp is not None  # check() passed
+        now = self._clock()
+        while self._sent and now - self._sent[0][0] > ECHO_HISTORY_S:
+            self._sent.popleft()
+        places = [sp.translation]
+        sent = [p for _, p in self._sent]
+        if sent:
+            dist = np.linalg.norm(np.array(sent) - sp.translation, axis=1)
+            echoed = np.flatnonzero(dist <= ECHO_TOLERANCE_M)
+            places += sent[int(echoed[-1]) + 1 :] if echoed.size else sent
+        return float(max(np.linalg.norm(goal_m - q) for q in places))
 
     def step_camera(self, d_camera_m: NDArray[np.float64], duration_s: float) -> StepReport:
         """Command a camera-frame translation increment (3,) (m) over ``duration_s``."""
@@ -304,12 +333,12 @@ class SafetyLayer:
                 "%s: resuming after hold (%s)", getattr(self.backend, "arm", "arm"), self.holding
             )
             self.holding = None
-        start = self._start_goal()
-        p0 = start[:3, 3].copy()
         norm = float(np.linalg.norm(d))
         if norm > self.config.max_increment_m:
             d = d * (self.config.max_increment_m / norm)
             report.clamped = True
+        start = self._start_goal(min(norm, self.config.max_increment_m))
+        p0 = start[:3, 3].copy()
         scale = _inside_fraction(p0, d, self._lo, self._hi)
         report.clipped = scale < 1.0
         d = d * scale
@@ -323,15 +352,13 @@ class SafetyLayer:
                     report.fault = reason
                     return report
             goal = make_pose(start[:3, :3], p0 + d * (k / n))
-            sp = self.backend.setpoint_cp()
-            assert sp is not None  # check() passed
-            ahead = float(np.linalg.norm(goal[:3, 3] - sp.translation))
-            if ahead > self.config.max_increment_m:
+            if self._farthest(goal[:3, 3]) > self.config.max_increment_m + _ROUNDING_M:
                 reason = "arm not following its goals (setpoint behind by more than one cycle)"
                 self.hold(reason)
                 report.fault = reason
                 return report
             self.backend.servo_cp(goal)
+            self._sent.append((self._clock(), goal[:3, 3].copy()))
             self._goal = goal
             self._recent.append((self._clock(), goal[:3, 3].copy()))
             report.sent = k

@@ -6,7 +6,7 @@ rerun skips trials whose file exists and records the same controller
 configuration (``extra`` included), cycle limit, stopping rule and scenario-file
 contents (:func:`run_record`) and file version (:data:`TRIAL_SCHEMA`), so an
 interrupted suite resumes (any other file is rerun and overwritten). A file
-written before ``extra`` was recorded reads as ``extra = {}``. Results
+written before later fields were recorded reads them as :data:`ADDED_FIELDS`. Results
 come back in spec order, so they are identical whatever the executor
 (``local`` process pool or ``ray``) and the worker count: each trial depends on
 its spec (and so its seed) alone.
@@ -110,11 +110,23 @@ def _recorded(spec: TrialSpec) -> Any:
     return json.loads(json.dumps(config_record(spec.config)))
 
 
+ADDED_FIELDS = {
+    "extra": {},
+    "sigma_n_shrinkage": "ledoit_wolf",
+    "sigma_n_floor_mm2": 0.01,
+    "pinv_atol_mm": 1.0,
+    "belief_prob_floor": 1e-12,
+}
+"""Record keys added after trial files were first written, with the value that
+reproduces what those files ran (the fields' defaults, which are the code's former
+fixed values): a file without them resumes as if it had them."""
+
+
 def _stored_config(stored: dict[str, Any]) -> Any:
-    """A trial file's configuration record; one from before ``extra`` was recorded has none."""
+    """A trial file's configuration record, completed with :data:`ADDED_FIELDS`."""
     config = stored.get("config")
-    if isinstance(config, dict) and "extra" not in config:
-        config = {**config, "extra": {}}
+    if isinstance(config, dict):
+        config = {**ADDED_FIELDS, **config}
     return config
 
 

@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 
 from cadet_ppl.dvrk.backend import CartesianPose, OperatingState, make_pose, orthonormalize
 from cadet_ppl.dvrk.config import SafetyConfig
-from cadet_ppl.dvrk.safety import HandEye, SafetyLayer
+from cadet_ppl.dvrk.safety import ECHO_HISTORY_S, HandEye, SafetyLayer
 
 CFG = SafetyConfig(
     max_increment_m=0.005,
@@ -228,7 +228,7 @@ def test_goal_rotations_are_re_orthonormalised_setpoint_rotation() -> None:
 
 
 def test_increments_accumulate_on_the_last_goal_when_the_setpoint_echo_lags() -> None:
-    layer, backend, _ = _layer()
+    layer, backend, clock = _layer()
     backend.echo = False  # setpoint_cp lags (latency): it shows an older goal
     for _ in range(3):
         layer.step_camera(np.array([0.001, 0.0, 0.0]), duration_s=0.02)
@@ -236,6 +236,10 @@ def test_increments_accumulate_on_the_last_goal_when_the_setpoint_echo_lags() ->
     assert np.all(np.diff(xs) > 0) and xs[-1] == pytest.approx(0.003)
     backend.pose = make_pose(np.eye(3), (0.0, 0.01, -0.1))  # moved by someone else
     backend.measured = backend.pose.copy()
+    # goals of the last ECHO_HISTORY_S may still be in flight (10 mm from here): hold
+    report = layer.step_camera(np.array([0.001, 0.0, 0.0]), duration_s=0.01)
+    assert report.fault is not None and "not following" in report.fault
+    clock.t += ECHO_HISTORY_S
     layer.step_camera(np.array([0.001, 0.0, 0.0]), duration_s=0.01)
     assert np.allclose(backend.sent[-1][:3, 3], [0.001, 0.01, -0.1])  # re-synchronised
 
@@ -290,9 +294,9 @@ class DroppingBackend(StubBackend):
 
 
 def test_lost_goals_never_make_the_arm_jump_further_than_one_cycle() -> None:
-    """Goals lost for two cycles while telemetry flows: the layer stops before a goal
-    runs more than max_increment_m ahead of the setpoint, and when the link comes back
-    the arm receives no goal further than that (it used to get 2× the limit at once)."""
+    """Goals lost for three cycles while telemetry flows: no goal runs more than
+    max_increment_m from where the arm may be, and when the link comes back the arm
+    receives no goal further than that (it used to get 2× the limit at once)."""
     clock = Clock()
     backend = DroppingBackend(clock)
     layer = SafetyLayer(
@@ -301,8 +305,8 @@ def test_lost_goals_never_make_the_arm_jump_further_than_one_cycle() -> None:
     step = np.array([0.004, 0.0, 0.0])
     layer.step_camera(step, duration_s=0.1)
     backend.dropping = True
-    reports = [layer.step_camera(step, duration_s=0.1) for _ in range(3)]
-    assert any(r.fault and "not following" in r.fault for r in reports)
+    for _ in range(3):  # goals keep being lost: re-synchronised from the setpoint or held
+        layer.step_camera(step, duration_s=0.1)
     backend.dropping = False
     for _ in range(3):
         assert layer.step_camera(step, duration_s=0.1).fault is None
@@ -368,3 +372,75 @@ def test_a_pose_in_another_reference_frame_holds() -> None:
     )
     frames["measured"] = "PSM1_base"
     assert "not 'PSM2_base'" in strict.step_camera(np.zeros(3), duration_s=0.02).fault
+
+
+def test_saturated_steps_at_the_setpoint_never_hold() -> None:
+    """Saturated steps (exactly max_increment_m long, one goal per cycle) with the arm
+    at its setpoint never hold: the distance checks have a rounding slack."""
+    rng = np.random.default_rng(0)
+    for k in range(40):
+        yaw = rng.uniform(-np.pi, np.pi)
+        he = np.eye(4)
+        he[:2, :2] = [[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]]
+        layer, _, _ = _layer(hand_eye=he)
+        a = rng.uniform(-np.pi, np.pi)
+        u = 0.05 * np.array([np.cos(a), np.sin(a), 0.0])  # clamped to max_increment_m
+        for _ in range(3):
+            report = layer.step_camera(u, duration_s=0.01)
+            assert report.fault is None and report.clamped, (k, report.fault)
+
+
+class LateLink(StubBackend):
+    """The robot's setpoint is the last goal it received; its telemetry arrives ``rtt``
+    late; goals are lost while ``outage`` (the telemetry keeps flowing)."""
+
+    rtt = 0.5
+    outage = False
+
+    def __init__(self, clock: Clock) -> None:
+        super().__init__(clock)
+        self.actual = self.pose.copy()
+        self.hist = [(clock(), self.pose.copy())]
+        self.jumps: list[float] = []
+
+    def _streamed(self) -> np.ndarray:
+        t = self.clock() - self.rtt
+        seen = [p for ti, p in self.hist if ti <= t]
+        return seen[-1] if seen else self.hist[0][1]
+
+    def setpoint_cp(self) -> CartesianPose:
+        return self._cp(self._streamed())
+
+    def measured_cp(self) -> CartesianPose:
+        return self._cp(self._streamed())
+
+    drop_next = 0
+
+    def servo_cp(self, pose: np.ndarray) -> bool:
+        self.sent.append(pose.copy())
+        if self.drop_next > 0:
+            self.drop_next -= 1
+        elif not self.outage:
+            self.jumps.append(float(np.linalg.norm(pose[:3, 3] - self.actual[:3, 3])))
+            self.actual = pose.copy()
+            self.hist.append((self.clock(), pose.copy()))
+        return True
+
+
+def test_goals_that_may_be_in_flight_bound_the_next_ones() -> None:
+    """Telemetry half a second late and goals lost for two cycles: a re-synchronisation
+    from the stale setpoint must not jump the arm, which already has later goals (it
+    received an 8.25 mm jump against the 7.5 mm limit before)."""
+    cfg = SafetyConfig()
+    clock = Clock()
+    backend = LateLink(clock)
+    layer = SafetyLayer(
+        backend, cfg, HandEye(np.eye(4)), streamer_rate_hz=100.0, clock=clock, sleep=clock.sleep
+    )
+    m = cfg.max_increment_m
+    for cycle, (sign, lost) in enumerate([(1, False), (-1, True), (-1, True), (-1, False)]):
+        backend.outage = lost
+        backend.drop_next = 3 if cycle == 3 else 0  # the link returns mid-cycle
+        layer.step_camera(np.array([sign * m, 0.0, 0.0]), duration_s=0.1)
+        layer.settle(0.25, 2e-4)
+    assert backend.jumps and max(backend.jumps) <= m + 1e-9

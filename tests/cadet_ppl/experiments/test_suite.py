@@ -160,3 +160,14 @@ def test_sigterm_stops_a_suite_as_ctrl_c_does(tmp_path):
         del sys.modules["sigterm_helpers"]
     assert seen and signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
     assert not (tmp_path / "trials").exists()
+
+
+def test_added_fields_match_the_config_defaults():
+    """The resume shim fills keys added after files were written with the defaults
+    (the former fixed behaviour), so those files still resume."""
+    from cadet_ppl.config import CadetConfig
+    from cadet_ppl.experiments.suite import ADDED_FIELDS
+    from cadet_ppl.experiments.trial import config_record
+
+    record = config_record(CadetConfig())
+    assert {k: record[k] for k in ADDED_FIELDS} == ADDED_FIELDS
