@@ -3,8 +3,9 @@
 A proxy organ (stomach) held by a grasper, a target organ (pancreas) tied to
 it by breakable adhesion springs, and a rigid obstacle that blocks the target
 in Blocked trials; as a Gymnasium env that also satisfies
-:class:`cadet_ppl.plant.Plant`. ``import sim2d`` registers
-``sim2d/Pancreas-v0`` and ``sim2d/Mesentery-v0``::
+:class:`cadet_ppl.plant.Plant`. ``import sim2d`` registers every shipped scene:
+``sim2d/Pancreas-v0``, ``sim2d/PancreasHard-v0``, ``sim2d/PancreasWeak-v0`` and
+``sim2d/Mesentery-v0``::
 
     env = gymnasium.make("sim2d/Pancreas-v0", mode="blocked")
     env = sim2d.make_env("pancreas", mode="coupled", seed=0)
@@ -36,7 +37,14 @@ __all__ = [
     "shape_error",
 ]
 
-for _id, _name in (("sim2d/Pancreas-v0", "pancreas"), ("sim2d/Mesentery-v0", "mesentery")):
+
+def _env_id(name: str) -> str:
+    """``pancreas_hard`` → ``sim2d/PancreasHard-v0``."""
+    return "sim2d/" + "".join(part.capitalize() for part in name.split("_")) + "-v0"
+
+
+for _name in scenario_names():  # every shipped scene
+    _id = _env_id(_name)
     if _id not in gymnasium.registry:
         gymnasium.register(
             id=_id,

@@ -179,3 +179,20 @@ def test_scene_snapshot_is_plain_and_cheap() -> None:
     assert np.allclose(snap["grasp_offset_mm"], [5.0, 0.0])
     for v in snap.values():
         assert isinstance(v, np.ndarray | list | dict | float | int | bool | str | np.bool_)
+
+
+def test_every_shipped_scene_is_a_registered_gymnasium_env():
+    from gymnasium.utils.env_checker import check_env
+
+    from sim2d.scenario import scenario_names
+
+    ids = {"pancreas": "Pancreas", "pancreas_hard": "PancreasHard", "pancreas_weak": "PancreasWeak"}
+    ids["mesentery"] = "Mesentery"
+    assert set(scenario_names()) == set(ids)
+    for name, camel in ids.items():
+        env = gymnasium.make(f"sim2d/{camel}-v0", mode="coupled")
+        assert env.unwrapped.scenario.name == name
+        env.close()
+    # the action space is in mm (|u| <= u_max_mm), not normalised: gymnasium says so
+    with pytest.warns(UserWarning, match="normalized space"):
+        check_env(gymnasium.make("sim2d/PancreasHard-v0").unwrapped, skip_render_check=True)
