@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import re
 import sys
 import time
 from pathlib import Path
@@ -38,7 +39,7 @@ def fake_main(argv: list[str]) -> int:
     """``cadet dvrk fake``: a fake streamer process."""
     from cadet_ppl.dvrk.fake import FakeSocketStreamer, NetworkConditions
 
-    ap = argparse.ArgumentParser(prog="cadet dvrk fake", description=__doc__.split("\n\n")[2])
+    ap = argparse.ArgumentParser(prog="cadet dvrk fake", description=_plain(2))
     ap.add_argument(
         "--send-to",
         type=_host_port,
@@ -99,6 +100,13 @@ def fake_main(argv: list[str]) -> int:
             flush=True,
         )
     return 0
+
+
+def _plain(paragraph: int) -> str:
+    """A paragraph of the module docstring without its reST markup, for ``--help``."""
+    text = (__doc__ or "").split("\n\n")[paragraph]
+    text = re.sub(r":\w+:`~?([^`]+)`", r"\1", text)  # :mod:`x` -> x
+    return text.replace("``", "")
 
 
 def _load(path: Path) -> tuple[DvrkConfig, dict[str, Any]]:
@@ -167,7 +175,7 @@ def run_main(argv: list[str]) -> int:
     """``cadet dvrk run``: CADeT on a dVRK (or on the in-process fake)."""
     from cadet_ppl.dvrk.plant import open_dvrk_session
 
-    ap = argparse.ArgumentParser(prog="cadet dvrk run", description=__doc__.split("\n\n")[1])
+    ap = argparse.ArgumentParser(prog="cadet dvrk run", description=_plain(1))
     ap.add_argument("--config", type=Path, required=True, help="dvrk.toml")
     ap.add_argument("--controller", choices=("cadet", "proportional", "hold"), default="cadet")
     ap.add_argument("--cycles", type=int, default=400, help="maximum control cycles")
