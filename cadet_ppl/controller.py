@@ -452,9 +452,7 @@ class CadetController:
         confidently Coupled: a transmission that stays lost is re-checked
         ever more rarely (about log₂ of the time it has been lost).
         """
-        if not self.recheck_armed:
-            return False
-        return self._still_cycles >= self.config.recheck_cycles << self._recheck_round
+        return self.cycles_to_recheck == 0
 
     def _bayes(self, u: Array, dg: Array, dp: Array, mu_J: Array, var_J: Array) -> None:
         """One belief update (eq. bayes); ``coupled_evidence`` picks the Coupled target factor."""

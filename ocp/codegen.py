@@ -87,7 +87,6 @@ def build_function(n_p: int, m: int, horizon: int, n_g: int = 0) -> ca.Function:
     unc = ca.Function("tier0", [qp.p], [unconstrained_solution(qp, T)])
     viol_all = ca.Function("viol", [qp.p, x], [primal_violation(qp, x)])
     box_data = ca.Function("box_data", [qp.p], [qp.H, qp.f, qp.lbx, qp.ubx])
-    full_data = ca.Function("full_data", [qp.p], [qp.H, qp.f, qp.A, qp.lba, qp.uba, qp.lbx, qp.ubx])
     lx, la = ca.SX.sym("lx", nx), ca.SX.sym("la", na)
     kkt = ca.Function("kkt", [qp.p, x, lx, la], [kkt_residual(qp, x, lx, la)])
     qp_box = ca.conic("qp_box", "qrqp", {"h": qp.H.sparsity(), "a": ca.Sparsity(0, nx)}, _QRQP_OPTS)
@@ -98,6 +97,9 @@ def build_function(n_p: int, m: int, horizon: int, n_g: int = 0) -> ca.Function:
     else:
         qp_full = ca.conic(
             "qp_full", "qrqp", {"h": qp.H.sparsity(), "a": qp.A.sparsity()}, _QRQP_OPTS
+        )
+        full_data = ca.Function(
+            "full_data", [qp.p], [qp.H, qp.f, qp.A, qp.lba, qp.uba, qp.lbx, qp.ubx]
         )
         H, f, A, lba, uba, lbx, ubx = full_data(P)
         s2 = qp_full(h=H, g=f, a=A, lba=lba, uba=uba, lbx=lbx, ubx=ubx)

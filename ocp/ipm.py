@@ -43,15 +43,9 @@ def _step_function(nx: int, nr: int, c_sp: ca.Sparsity) -> ca.Function:
     (the identity, cumulative-sum and strain blocks are mostly zeros).
     """
     n = 2 * nr
-    x, f = ca.MX.sym("x", nx), ca.MX.sym("f", nx)
-    s, z = ca.MX.sym("s", n), ca.MX.sym("z", n)
-    H, C = ca.MX.sym("H", nx, nx), ca.MX.sym("C", c_sp)
-    lb, ub = ca.MX.sym("lb", nr), ca.MX.sym("ub", nr)
-    s_u, s_l, z_u, z_l = s[:nr], s[nr:], z[:nr], z[nr:]
-    Cx = C @ x
-    r_d = H @ x + f + C.T @ (z_u - z_l)
-    r_p = ca.vertcat(Cx + s_u - ub, -Cx + s_l + lb)
-    mu = ca.dot(s, z) / n
+    args = _symbols(nx, nr, c_sp)
+    x, s, z, H, f, C, lb, ub = args
+    r_d, r_p, mu = _residuals(*args)
     w = z / s
     M = H + C.T @ (ca.repmat(w[:nr] + w[nr:], 1, nx) * C)
 
@@ -73,7 +67,7 @@ def _step_function(nx: int, nr: int, c_sp: ca.Sparsity) -> ca.Function:
     alpha = STEP_FRACTION * ca.fmin(_max_step_mx(s, ds), _max_step_mx(z, dz))
     return ca.Function(
         "ipm_step",
-        [x, s, z, H, f, C, lb, ub],
+        args,
         [x + alpha * dx, s + alpha * ds, z + alpha * dz],
         ["x", "s", "z", "H", "f", "C", "lb", "ub"],
         ["x_next", "s_next", "z_next"],
@@ -82,18 +76,38 @@ def _step_function(nx: int, nr: int, c_sp: ca.Sparsity) -> ca.Function:
 
 def _converged_function(nx: int, nr: int, c_sp: ca.Sparsity) -> ca.Function:
     """(x, s, z, H, f, C, lb, ub) -> 1 when the iterate is final (:data:`FREEZE_TOL`)."""
+    args = _symbols(nx, nr, c_sp)
+    r_d, r_p, mu = _residuals(*args)
+    scale = 1.0 + ca.norm_inf(args[4])  # 1 + |f|
+    done = ca.fmax(ca.fmax(ca.norm_inf(r_p), ca.norm_inf(r_d) / scale), mu) < FREEZE_TOL
+    return ca.Function("ipm_converged", args, [done])
+
+
+def _symbols(nx: int, nr: int, c_sp: ca.Sparsity) -> list[ca.MX]:
+    """The arguments (x, s, z, H, f, C, lb, ub) of the iteration's functions."""
     n = 2 * nr
-    x, f = ca.MX.sym("x", nx), ca.MX.sym("f", nx)
-    s, z = ca.MX.sym("s", n), ca.MX.sym("z", n)
-    H, C = ca.MX.sym("H", nx, nx), ca.MX.sym("C", c_sp)
-    lb, ub = ca.MX.sym("lb", nr), ca.MX.sym("ub", nr)
+    return [
+        ca.MX.sym("x", nx),
+        ca.MX.sym("s", n),
+        ca.MX.sym("z", n),
+        ca.MX.sym("H", nx, nx),
+        ca.MX.sym("f", nx),
+        ca.MX.sym("C", c_sp),
+        ca.MX.sym("lb", nr),
+        ca.MX.sym("ub", nr),
+    ]
+
+
+def _residuals(
+    x: ca.MX, s: ca.MX, z: ca.MX, H: ca.MX, f: ca.MX, C: ca.MX, lb: ca.MX, ub: ca.MX
+) -> tuple[ca.MX, ca.MX, ca.MX]:
+    """Dual and primal residuals and μ of G x ≤ h, G = [C; −C], h = [ub; −lb]:
+    r_d = Hx + f + Gᵀz, r_p = Gx + s − h, μ = sᵀz / (2 n_r)."""
+    nr = C.shape[0]
     Cx = C @ x
     r_d = H @ x + f + C.T @ (z[:nr] - z[nr:])
     r_p = ca.vertcat(Cx + s[:nr] - ub, -Cx + s[nr:] + lb)
-    mu = ca.dot(s, z) / n
-    scale = 1.0 + ca.norm_inf(f)
-    done = ca.fmax(ca.fmax(ca.norm_inf(r_p), ca.norm_inf(r_d) / scale), mu) < FREEZE_TOL
-    return ca.Function("ipm_converged", [x, s, z, H, f, C, lb, ub], [done])
+    return r_d, r_p, ca.dot(s, z) / (2 * nr)
 
 
 def _max_step_mx(v: ca.MX, dv: ca.MX) -> ca.MX:
@@ -122,16 +136,7 @@ def _iteration_function(nx: int, nr: int, c_sp: ca.Sparsity) -> ca.Function:
     the residual check is evaluated). Built on its own symbols, so that the branches
     of the conditional hold one iteration, not the whole graph before it."""
     n = 2 * nr
-    args = [
-        ca.MX.sym("x", nx),
-        ca.MX.sym("s", n),
-        ca.MX.sym("z", n),
-        ca.MX.sym("H", nx, nx),
-        ca.MX.sym("f", nx),
-        ca.MX.sym("C", c_sp),
-        ca.MX.sym("lb", nr),
-        ca.MX.sym("ub", nr),
-    ]
+    args = _symbols(nx, nr, c_sp)
     state = ca.vertcat(*args[:3])
     stepped = ca.vertcat(*_step_function(nx, nr, c_sp)(*args))
     final = _converged_function(nx, nr, c_sp)(*args)

@@ -130,6 +130,12 @@ class StepReport:
     fault: str | None = None
 
 
+def _forget_older(history: deque[tuple[float, NDArray[np.float64]]], now: float) -> None:
+    """Drop the goals of ``history`` sent more than ``ECHO_HISTORY_S`` before ``now``."""
+    while history and now - history[0][0] > ECHO_HISTORY_S:
+        history.popleft()
+
+
 def _inside_fraction(
     p0: NDArray[np.float64],
     d: NDArray[np.float64],
@@ -267,8 +273,7 @@ class SafetyLayer:
         sp = self.backend.setpoint_cp()
         assert sp is not None
         now = self._clock()
-        while self._recent and now - self._recent[0][0] > ECHO_HISTORY_S:
-            self._recent.popleft()
+        _forget_older(self._recent, now)
         if self._goal is not None and self._recent:
             sent = np.array([p for _, p in self._recent])
             echo = np.min(np.linalg.norm(sent - sp.translation, axis=1)) <= ECHO_TOLERANCE_M
@@ -293,9 +298,7 @@ class SafetyLayer:
         """
         sp = self.backend.setpoint_cp()
         assert sp is not None  # check() passed
-        now = self._clock()
-        while self._sent and now - self._sent[0][0] > ECHO_HISTORY_S:
-            self._sent.popleft()
+        _forget_older(self._sent, self._clock())
         places = [sp.translation]
         sent = [p for _, p in self._sent]
         if sent:
@@ -358,9 +361,10 @@ class SafetyLayer:
                 report.fault = reason
                 return report
             self.backend.servo_cp(goal)
-            self._sent.append((self._clock(), goal[:3, 3].copy()))
             self._goal = goal
-            self._recent.append((self._clock(), goal[:3, 3].copy()))
+            sent = (self._clock(), goal[:3, 3].copy())
+            self._sent.append(sent)  # kept over holds (goals that may be in flight)
+            self._recent.append(sent)  # since the last re-synchronisation (the echo test)
             report.sent = k
             report.increment_base_m = d * (k / n)
             wait = t0 + k / self.rate_hz - self._clock()
