@@ -12,6 +12,7 @@ so it can neither collide with another writer nor replace a user's own
 from __future__ import annotations
 
 import json
+import math
 import os
 import secrets
 from collections.abc import Iterator
@@ -19,7 +20,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-__all__ = ["atomic_output", "write_text_atomic", "write_json_atomic"]
+__all__ = ["atomic_output", "json_safe", "write_text_atomic", "write_json_atomic"]
 
 
 @contextmanager
@@ -60,6 +61,22 @@ def write_text_atomic(path: str | Path, text: str) -> None:
         tmp.write_text(text)
 
 
+def json_safe(data: Any) -> Any:
+    """``data`` with every non-finite float (NaN, ±inf) replaced by None."""
+    if isinstance(data, float):
+        return data if math.isfinite(data) else None
+    if isinstance(data, dict):
+        return {k: json_safe(v) for k, v in data.items()}
+    if isinstance(data, (list, tuple)):
+        return [json_safe(v) for v in data]
+    return data
+
+
 def write_json_atomic(path: str | Path, data: Any, indent: int | None = 2) -> None:
-    """Write ``data`` as JSON to ``path`` atomically."""
-    write_text_atomic(path, json.dumps(data, indent=indent))
+    """Write ``data`` as standard JSON to ``path`` atomically.
+
+    Non-finite floats are written as ``null``: Python's ``NaN`` / ``Infinity``
+    tokens are not JSON, and browsers' ``JSON.parse``, ``jq`` and most other
+    readers refuse the whole file over one of them.
+    """
+    write_text_atomic(path, json.dumps(json_safe(data), indent=indent, allow_nan=False))

@@ -28,7 +28,7 @@ from contextlib import contextmanager, suppress
 from pathlib import Path
 from typing import Any
 
-from cadet_ppl.atomic import write_json_atomic
+from cadet_ppl.atomic import json_safe, write_json_atomic
 from cadet_ppl.experiments.trial import (
     TrialSpec,
     config_record,
@@ -139,8 +139,9 @@ def _trial_path(out: Path | None, spec: TrialSpec, tag: str) -> Path | None:
 
 
 def _recorded(spec: TrialSpec) -> Any:
-    """``spec``'s configuration as it reads back from a trial file (JSON round trip)."""
-    return json.loads(json.dumps(config_record(spec.config)))
+    """``spec``'s configuration as it reads back from a trial file (JSON round trip,
+    non-finite numbers as null like :func:`~cadet_ppl.atomic.write_json_atomic`)."""
+    return json.loads(json.dumps(json_safe(config_record(spec.config))))
 
 
 ADDED_FIELDS = {

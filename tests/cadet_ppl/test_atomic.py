@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import json
 import sys
 
+import numpy as np
 import pytest
 
-from cadet_ppl.atomic import atomic_output, write_text_atomic
+from cadet_ppl.atomic import atomic_output, write_json_atomic, write_text_atomic
 
 
 def test_a_failed_write_keeps_the_old_file_and_leaves_no_temporary(tmp_path):
@@ -57,3 +59,12 @@ def test_check_out_path_refuses_proc_before_any_work():
 
     with pytest.raises(ValueError, match=r"^--json '/proc/x.json': cannot be created"):
         check_out_path("--json", "/proc/x.json", directory=False)
+
+
+def test_json_output_is_standard_json_with_non_finite_numbers_as_null(tmp_path):
+    """json.dumps wrote NaN / Infinity tokens, which JSON.parse and jq refuse."""
+    out = tmp_path / "s.json"
+    write_json_atomic(out, {"a": float("nan"), "b": [np.float64(np.inf), 1.5], "c": (-np.inf, "x")})
+    text = out.read_text()
+    assert "NaN" not in text and "Infinity" not in text
+    assert json.loads(text) == {"a": None, "b": [None, 1.5], "c": [None, "x"]}
