@@ -20,11 +20,11 @@ COMMANDS: dict[tuple[str, ...], tuple[str, str]] = {
     ("eval", "modes"): ("cadet_ppl.experiments.modes:main", "mode-identification tables"),
     ("eval", "manipulation"): (
         "cadet_ppl.experiments.manipulation:main",
-        "component ablations (§VII-F)",
+        "component ablations (§VII-E)",
     ),
     ("eval", "baselines"): (
         "cadet_ppl.experiments.baselines_eval:main",
-        "comparison with existing methods (§VII-G)",
+        "comparison with existing methods (§VII-F)",
     ),
     ("eval", "robustness"): (
         "cadet_ppl.experiments.robustness:main",

@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 POLICIES = ("eig", "mi", "random", "none")
+RANDOM_PROBES = ("feasible_set", "candidates")
 BELIEF_BACKENDS = ("compiled", "pyro")
 PLANNER_BACKENDS = ("ipopt", "osqp", "codegen")
 VARIANTS = (
@@ -97,8 +98,17 @@ class CadetConfig:
     """N_s: consecutive cycles the settlement condition must hold."""
     policy: str = "eig"
     """Probe selection: eig (paper's moment-matched score), mi (calibrated mutual
-    information), random (uniform, the paper's ablation) or none (only the N_0
-    initial probes: the paper's no-additional-probing variant)."""
+    information), random (the paper's random-probing ablation: see
+    ``random_probes``) or none (only the N_0 initial probes: the paper's
+    no-additional-probing variant; no coupling-excitation or re-check probes
+    either, whatever ``excite_coupling`` and ``recheck_cycles`` say)."""
+    random_probes: str = "feasible_set"
+    """What ``policy = "random"`` draws from. "feasible_set" (default, the
+    paper's: "uniformly sampled from the feasible probing set" U_probe =
+    {‖δu‖₂ ≤ ε_probe}): a point uniform over that ball, any direction, any
+    magnitude up to ε_probe. "candidates": one of the N_c information-gain
+    candidates with equal probability (norm ε_probe, within ``max_tilt_deg``
+    of orthogonal to the task direction), this project's first reading."""
     belief_backend: str = "compiled"
     """compiled (closed-form, tested against Pyro to 1e-9) or pyro (enumeration)."""
     transition_epsilon: float = 0.0
@@ -221,16 +231,25 @@ class CadetConfig:
     sigma_n_shrinkage: str = "ledoit_wolf"
     """How Σ_n is estimated from the initial window's residuals: "ledoit_wolf"
     (default; shrunk towards its diagonal with the Ledoit–Wolf intensity) or
-    "none" (the paper's plain empirical covariance). Departure: with N_0 = 10
-    pairs and n_g ≥ 10 features the empirical covariance is singular, and then
+    "none" (the paper's plain empirical covariance). Departure: the
+    mean-removed residuals of N_0 = 10 paired probes in m = 2 have rank at most
+    N_0 − m − 1 = 7, so with n_g ≥ 8 features the empirical covariance is singular, and then
     only ``sigma_n_floor_mm2`` keeps it invertible."""
     sigma_n_floor_mm2: float = 0.01
     """Lower bound on Σ_n's eigenvalues (mm²); 0 is the paper's (no floor; a
     singular Σ_n is then refused and the initial window starts again)."""
     pinv_atol_mm: float = 1.0
     """Singular values of ΔG below this (mm) are cut in the local adhesion-Jacobian
-    estimate ΔP ΔG† (the noise floor of a settled window); 0 is the paper's plain
-    pseudo-inverse (relative cut-off only)."""
+    estimate ΔP ΔG† (the noise floor of a settled window); 0 leaves only the
+    relative cut-off ``pinv_rcond``."""
+    pinv_rcond: float = 1e-3
+    """Singular values of ΔG below this fraction of the largest are cut in ΔP ΔG†
+    too (a relative cut-off; 0 keeps every non-zero one: the paper's plain
+    pseudo-inverse together with ``pinv_atol_mm = 0``). In [0, 1)."""
+    gp_max_points: int = 50
+    """Bound on the GP's training set 𝒟_t: when full, the most redundant point
+    (nearest in g to another) is dropped. 0 keeps every gated pair, the paper's
+    𝒟_t (exact GP cost then grows with the trial: O(N³) per refit)."""
     belief_prob_floor: float = 1e-12
     """Every mode keeps at least this probability after a belief update (so the
     belief can follow a later mode change and never turns NaN); 0 is the paper's
@@ -298,8 +317,8 @@ class CadetConfig:
     (measured on tuning seeds: at 1e-3 mm settled coupled trials took
     7.5 ± 3.1 s as spurious Ĵ_g updates re-excited the MPC; at 0.5 mm 4.6 ± 0.8 s)."""
     variant: str = "full"
-    """Component-ablation variant (§VII-F): full, no_mode_conditioning, hard_mode_mpc,
-    jacobian_coupling, direct_gp_update (§VII-E)."""
+    """Component-ablation variant (§VII-E): full, no_mode_conditioning, hard_mode_mpc,
+    jacobian_coupling, direct_gp_update (§VII-D)."""
     response_action: str = "applied"
     """Which action a response is attributed to: "applied" (the measured change of
     the grasper offset; equals the command whenever the plant executes it) or
@@ -307,7 +326,7 @@ class CadetConfig:
     max_cycles: int = 400
     """Trial time limit in control cycles."""
     mislabel_first_gate_updates: int = 0
-    """Fault injection for the §VII-E experiment (``cadet eval robustness``), 0 in
+    """Fault injection for the §VII-D experiment (``cadet eval robustness``), 0 in
     use: the first n confidence-gate updates of the trial read b(τ=1) = 1 whatever
     the belief holds, so that their responses are "temporarily misclassified as
     Coupled". The experiment pairs it with a plant that freezes the target for the
@@ -330,12 +349,14 @@ class CadetConfig:
         (``probe_resets_settlement=False``),
         responses attributed to the commanded u_t,
         Broyden updates skipped only when ‖Δr‖ ≈ 0 (1e-3 mm), a first Jacobian
-        estimate only from a full window of N_J pairs, and a constant effort
+        estimate only from a full window of N_J pairs, a GP that keeps every
+        gated pair (``gp_max_points=0``), and a constant effort
         weight R = r I (the paper gives no value; r = 0.05 was this project's
         first default). It keeps the numerical guards without which the literal
         update is singular or turns NaN (the paper's forms: ``sigma_n_shrinkage
         = "none"``, ``sigma_n_floor_mm2 = 0``, ``pinv_atol_mm = 0``,
-        ``belief_prob_floor = 0``) and the MPC's bounds; the README lists them.
+        ``pinv_rcond = 0``, ``belief_prob_floor = 0``) and the MPC's bounds; the
+        README lists them.
         It keeps the solver (IPOPT, OSQP as the fallback): the paper's OSQP solves
         the same QP, and ``planner="osqp"`` selects it. Same file form:
         ``examples/paper.toml``.
@@ -352,6 +373,7 @@ class CadetConfig:
             release_motion_mm=0.0,
             recheck_cycles=0,
             probe_resets_settlement=False,
+            gp_max_points=0,
         )
         literal.update(changes)
         literal.setdefault(
@@ -477,6 +499,12 @@ def _check_config(c: CadetConfig) -> None:
             raise bad(
                 name, f"'{plain}' with belief_backend={c.belief_backend!r} (needs 'compiled')"
             )
+    if c.random_probes not in RANDOM_PROBES:
+        raise bad("random_probes", f"one of {', '.join(RANDOM_PROBES)}")
+    if not (0.0 <= c.pinv_rcond < 1.0):
+        raise bad("pinv_rcond", "a number in [0, 1) (0: no relative cut-off)")
+    if c.gp_max_points < 0:
+        raise bad("gp_max_points", "an integer >= 0 (0: unbounded)")
     if c.sigma_n_shrinkage not in ("ledoit_wolf", "none"):
         raise bad("sigma_n_shrinkage", "'ledoit_wolf' or 'none'")
     for name in ("sigma_n_floor_mm2", "pinv_atol_mm"):

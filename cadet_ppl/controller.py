@@ -19,7 +19,7 @@ Per cycle (Algorithm 1):
 
 Departures from the paper are options (README, "Departures from the paper"):
 some default to the paper (``transition_epsilon``, the sticky-HMM predict step;
-the ``variant`` ablations of §VII-E/§VII-F), others to the departure, each
+the ``variant`` ablations of §VII-D/§VII-E), others to the departure, each
 chosen on tuning seeds (the release test, re-check probes, near-passive
 responses skipped, ...), and :meth:`CadetConfig.paper` restores the literal
 Algorithm 1 wherever a field can express it. The MPC constraints
@@ -245,6 +245,8 @@ class CadetController:
             window=config.jacobian_window,
             min_pairs=config.jacobian_min_pairs,
             outputscale=config.gp_outputscale,
+            max_train=config.gp_max_points or None,
+            pinv_rcond=config.pinv_rcond,
             pinv_atol=config.pinv_atol_mm,
         )
         self.gate = CoupledGate(config.gp_gate_belief, config.gp_gate_count)
@@ -354,7 +356,8 @@ class CadetController:
             self._recheck_return = -cmd.u
         else:
             M0 = self._control_jacobian(g)
-            v = self._excitation_direction(M0) if self.config.excite_coupling else None
+            excite = self.config.excite_coupling and self.config.policy != "none"
+            v = self._excitation_direction(M0) if excite else None
             if v is None:
                 cmd = self._task(M0, p, offset)
             else:
@@ -493,7 +496,7 @@ class CadetController:
         """Confidence-gated coupling update (§IV-B); ablations bypass the gate.
 
         The first ``config.mislabel_first_gate_updates`` updates (a fault
-        injection of the §VII-E experiment, 0 in use) read b1 = 1.
+        injection of the §VII-D experiment, 0 in use) read b1 = 1.
         """
         self.gate_updates += 1
         if self.gate_updates <= self.config.mislabel_first_gate_updates:
@@ -544,6 +547,7 @@ class CadetController:
             magnitude=self.config.probe_magnitude_mm,
             policy="eig" if self.config.policy == "none" else self.config.policy,
             rng=self.rng,
+            random_set=self.config.random_probes,
         )
         self.proxy_jacobian = BroydenJacobian(
             proxy.A_n,

@@ -35,7 +35,8 @@ Departures and choices (documented):
 * **When a training point is formed.** Each admitted pair enters the window;
   once it holds ``min_pairs`` pairs (default N_J, the full window) every new
   pair produces a training point (g of the newest pair, vec Ĵ).
-* **Bounded training set** (``max_train``, default 50). ``eviction="redundant"``
+* **Bounded training set** (``max_train``, default 50; None keeps every
+  point, the paper's 𝒟_t). ``eviction="redundant"``
   (default): when full, of the two training inputs closest to each other the
   older is dropped — the newest estimate replaces a stale one at the same
   configuration, while coverage of distinct configurations is kept.
@@ -263,7 +264,7 @@ class AdhesionJacobianGP:
         n_g: proxy-state dimension (flattened 2-D feature points).
         n_p: target-state dimension.
         window: N_J, the sliding window of gated pairs (paper: 10).
-        max_train: bound on the number of GP training points.
+        max_train: bound on the number of GP training points (None: unbounded).
         lengthscale: SE length scale over g (mm); None gives
             :func:`default_lengthscale` (10 mm per feature point).
         outputscale: prior variance s² of each element.
@@ -272,8 +273,8 @@ class AdhesionJacobianGP:
         min_pairs: pairs in the window before a Ĵ is formed (default ``window``).
         eviction: ``redundant`` (default) or ``oldest``; see the module docstring.
         pinv_rcond: relative singular-value cut-off of ΔG^†.
-        pinv_atol: absolute singular-value cut-off of ΔG^† (mm); 0 gives the
-            paper's plain pseudo-inverse.
+        pinv_atol: absolute singular-value cut-off of ΔG^† (mm); with it and
+            ``pinv_rcond`` both 0 ΔG^† is the paper's plain pseudo-inverse.
     """
 
     def __init__(
@@ -282,7 +283,7 @@ class AdhesionJacobianGP:
         n_p: int,
         *,
         window: int = 10,
-        max_train: int = 50,
+        max_train: int | None = 50,
         lengthscale: float | None = None,
         outputscale: float = DEFAULT_OUTPUTSCALE,
         noise: float = DEFAULT_NOISE,
@@ -295,7 +296,7 @@ class AdhesionJacobianGP:
         self.n_g = _int_at_least("n_g", n_g, 1)
         self.n_p = _int_at_least("n_p", n_p, 1)
         self.window = _int_at_least("window", window, 1)
-        self.max_train = _int_at_least("max_train", max_train, 1)
+        self.max_train = None if max_train is None else _int_at_least("max_train", max_train, 1)
         mp = self.window if min_pairs is None else _int_at_least("min_pairs", min_pairs, 1)
         if mp > self.window:
             raise ValueError(f"min_pairs={min_pairs!r}: expected an integer in [1, window]")
@@ -386,7 +387,7 @@ class AdhesionJacobianGP:
         self._Y = np.vstack([self._Y, y[None]])
         self._age = np.append(self._age, self._n_added)
         self._n_added += 1
-        if self._X.shape[0] > self.max_train:
+        if self.max_train is not None and self._X.shape[0] > self.max_train:
             drop = self._victim()
             keep = np.arange(self._X.shape[0]) != drop
             self._X, self._Y, self._age = self._X[keep], self._Y[keep], self._age[keep]

@@ -19,9 +19,14 @@ candidate under the predictive distribution of eq.
     I(τ; 𝒴 | H_t, do(δu)) with τ enumerated (:func:`mutual_information`),
     always in [0, H(b)].
 ``random``
-    The paper's ablation: a feasible probe drawn uniformly at random (one of
-    the N_c candidates with equal probability, which is distributed exactly as
-    a single draw from the candidate distribution).
+    The paper's ablation: a feasible probe drawn uniformly at random. With
+    ``random_set="feasible_set"`` (the default, the paper's "uniformly sampled
+    from the feasible probing set") a point uniform over the whole ball
+    U_probe = {‖δu‖₂ ≤ ε_probe}: any direction, any magnitude up to ε_probe.
+    With ``"candidates"`` one of the N_c information-gain candidates with
+    equal probability (norm ε_probe, near-orthogonal to the task direction),
+    which is distributed exactly as a single draw from the candidate
+    distribution.
 
 Candidate sampling ("approximately orthogonal", documented choice): with a
 task direction d̂ every candidate is cos φ·w + sin φ·d̂ with w a unit vector
@@ -45,7 +50,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from cadet_ppl.config import require_int
+from cadet_ppl.config import RANDOM_PROBES, require_int
 from cadet_ppl.likelihood import N_MODES, CompiledLikelihood, gp_predictive_cov
 from cadet_ppl.metrics import belief_entropy  # checked: a probability vector, else ValueError
 
@@ -58,6 +63,7 @@ __all__ = [
     "moment_matched_entropy",
     "mutual_information",
     "mutual_information_bruteforce",
+    "uniform_in_ball",
 ]
 
 Array = NDArray[np.float64]
@@ -146,6 +152,30 @@ def _check_inputs(
 
 
 # --------------------------------------------------------------- candidates
+def _check_task_direction(task_direction: Any, m: int) -> Array | None:
+    """``task_direction`` as a float vector (None stays None); ValueError unless (m,) finite."""
+    if task_direction is None:
+        return None
+    d = np.asarray(task_direction, dtype=float)
+    if d.shape != (m,) or not np.all(np.isfinite(d)):
+        raise ValueError(
+            f"task_direction: expected None or a finite vector of shape "
+            f"(m={m},), got {np.asarray(task_direction).shape}"
+        )
+    return d
+
+
+def uniform_in_ball(m: int, rng: np.random.Generator) -> Array:
+    """One point uniform over the unit ball of R^m: a uniform direction on S^{m−1}
+    times a radius U^{1/m}, U ~ U(0, 1) (the random policy's U_probe, scaled by ε_probe)."""
+    _check_rng(rng)
+    require_int("m", m, 1)
+    z = rng.standard_normal(m)
+    while not np.linalg.norm(z) > 0.0:  # probability 0; keeps the direction defined
+        z = rng.standard_normal(m)
+    return z / np.linalg.norm(z) * rng.random() ** (1.0 / m)
+
+
 def candidate_directions(
     m: int,
     n: int,
@@ -166,13 +196,8 @@ def candidate_directions(
     require_int("n", n, 1)
     if not (isinstance(max_tilt_deg, (int, float, np.number)) and 0.0 <= max_tilt_deg <= 90.0):
         raise ValueError(f"max_tilt_deg={max_tilt_deg!r}: expected a number in [0, 90]")
-    d = None if task_direction is None else np.asarray(task_direction, dtype=float)
+    d = _check_task_direction(task_direction, m)
     if d is not None:
-        if d.shape != (m,) or not np.all(np.isfinite(d)):
-            raise ValueError(
-                f"task_direction: expected None or a finite vector of shape "
-                f"(m={m},), got {np.asarray(task_direction).shape}"
-            )
         nd = float(np.linalg.norm(d))
         d = d / nd if nd > 1e-12 else None
     if d is None:
@@ -536,6 +561,9 @@ class Prober:
         n_mc: Monte Carlo draws per mode for ``mi`` (64: a standard error of
             ~0.01–0.03 nat per candidate; differences between candidates are
             much more precise, the draws being common to all of them).
+        random_set: what ``random`` draws from: ``feasible_set`` (default, the
+            paper's: uniform over the ball ‖δu‖ ≤ ε_probe) or ``candidates``
+            (one of the N_c candidates); see the module docstring.
     """
 
     def __init__(
@@ -548,6 +576,7 @@ class Prober:
         rng: np.random.Generator,
         max_tilt_deg: float = 15.0,
         n_mc: int = 64,
+        random_set: str = "feasible_set",
     ) -> None:
         if not isinstance(likelihood, CompiledLikelihood):
             raise ValueError(
@@ -570,6 +599,10 @@ class Prober:
             raise ValueError(f"max_tilt_deg={max_tilt_deg!r}: expected a number in [0, 90]")
         if isinstance(n_mc, bool) or not isinstance(n_mc, (int, np.integer)) or n_mc < 2:
             raise ValueError(f"n_mc={n_mc!r}: expected an integer >= 2")
+        if random_set not in RANDOM_PROBES:
+            raise ValueError(
+                f"random_set={random_set!r}: expected one of {', '.join(RANDOM_PROBES)}"
+            )
         if likelihood.proxy.m < 2:
             raise ValueError(
                 f"likelihood: expected an action dimension m >= 2, got m={likelihood.proxy.m}"
@@ -581,6 +614,7 @@ class Prober:
         self.rng = rng
         self.max_tilt_deg = tilt
         self.n_mc = int(n_mc)
+        self.random_set = random_set
         self._factors = _noise_factors(likelihood)
 
     @property
@@ -630,15 +664,20 @@ class Prober:
             mu_J, var_J: (n_p, n_g) GP posterior mean and element variances at g_t.
             task_direction: (m,) current task direction in action space, or None.
         """
-        U = self.candidates(task_direction)
         if self.policy == "random":
             _check_belief(belief_probs)
             n_g, n_p = self.likelihood.proxy.n_g, self.likelihood.n_p
             _check_matrix("mu_J", mu_J, (n_p, n_g))
             _check_matrix("var_J", var_J, (n_p, n_g), nonneg=True)
-            i = int(self.rng.integers(self.n_candidates))
-            s = np.full(self.n_candidates, np.nan)
+            if self.random_set == "feasible_set":
+                _check_task_direction(task_direction, self.m)  # unused, but checked alike
+                U = self.magnitude * uniform_in_ball(self.m, self.rng)[None]
+            else:
+                U = self.candidates(task_direction)
+            i = int(self.rng.integers(U.shape[0])) if U.shape[0] > 1 else 0
+            s = np.full(U.shape[0], np.nan)
         else:
+            U = self.candidates(task_direction)
             s = self.scores(belief_probs, U, mu_J, var_J)
             i = int(np.argmax(s))
         return ProbeChoice(

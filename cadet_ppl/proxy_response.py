@@ -10,8 +10,9 @@ Implements the paper's locally initialised proxy-response model:
 with ``A_n`` fitted by least squares to the N_0 buffered ``(u_k, Δg_k)`` pairs
 and ``Σ_n`` the covariance of the residuals ``Δg_k − A_n u_k``.
 
-Departure from the paper (documented): with N_0 = 10 pairs and n_g ≥ 10 the
-empirical residual covariance is singular, so ``Σ_n`` is Ledoit–Wolf-shrunk
+Departure from the paper (documented): the mean-removed residuals of N_0 = 10
+paired probes (d, −d) in m = 2 have rank at most N_0 − m − 1 = 7, so with
+n_g ≥ 8 the empirical residual covariance is singular, so ``Σ_n`` is Ledoit–Wolf-shrunk
 towards its diagonal and every eigenvalue is floored at ``variance_floor``
 (mm²). With enough pairs and ``shrinkage=0`` the paper's plain empirical
 covariance is reachable (``fit_proxy_response(..., shrinkage=0.0,

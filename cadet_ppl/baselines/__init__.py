@@ -1,4 +1,4 @@
-"""The paper's comparison controllers (§VII-G), behind one factory.
+"""The paper's comparison controllers (§VII-F), behind one factory.
 
 ``make_baseline(name, config, *, plant, n_g, n_p, m, p_desired, u_max_mm, workspace_mm, seed)``
 returns a controller with CADeT's interface (``step(obs) -> Command``,

@@ -3,7 +3,7 @@
 A baseline is a controller with the same interface as
 :class:`~cadet_ppl.controller.CadetController` (``step(obs) -> Command``,
 ``settled``, ``probes``) and the same protocol, so that the comparison of
-§VII-G isolates the *model and control law*:
+§VII-F isolates the *model and control law*:
 
 * **Start alike.** The first N_0 cycles (``config.n_initial_probes``) are the
   same bounded exploratory moves CADeT makes (opposite pairs (d, −d) of

@@ -1,4 +1,4 @@
-"""``cadet eval baselines`` — comparison with existing methods (§VII-G, Table comparison).
+"""``cadet eval baselines`` — comparison with existing methods (§VII-F, Table comparison).
 
 The four baselines of :mod:`cadet_ppl.baselines` and full CADeT on identical
 coupled tasks: trial i uses seed ``seed_offset + 1000 + i`` (same grasp,

@@ -1,4 +1,4 @@
-"""``cadet eval manipulation`` — the component ablation of §VII-F (Table component_ablation).
+"""``cadet eval manipulation`` — the component ablation of §VII-E (Table component_ablation).
 
 Variants of the full controller on the same coupled-scenario seeds (trial i
 uses seed ``seed_offset + 1000 + i``, the Coupled seeds of ``cadet eval

@@ -1,6 +1,6 @@
 """``cadet eval robustness`` — GP contamination, reachability, mode switches, blocks.
 
-**GP contamination (§VII-E, Fig. gp_contamination).** Coupled trials under
+**GP contamination (§VII-D, Fig. gp_contamination).** Coupled trials under
 three conditions: ``clean`` (full CADeT), ``direct`` (``variant =
 "direct_gp_update"``: every observation updates the GP) and ``gated`` (full
 CADeT, the confidence gate β_GP, N_GP). In ``direct`` and ``gated``, M = 4
@@ -105,7 +105,7 @@ from cadet_ppl.plant import Observation
 from cadet_ppl.trial_log import MODES
 
 N_CONTAMINATED = 4
-"""M: non-Coupled observations injected early (§VII-E)."""
+"""M: non-Coupled observations injected early (§VII-D)."""
 CONSECUTIVE = 3
 """MAP cycles in a row that count as (re-)identification."""
 PARTS = ("contamination", "reachability", "switches", "transient_block", "persistent_block")
@@ -302,7 +302,7 @@ def first_trials(args: argparse.Namespace) -> list[TrialSpec]:
 
 # --------------------------------------------------------------- the parts
 def contamination(args: argparse.Namespace, base: CadetConfig, out: Path) -> dict[str, Any]:
-    # the injected responses are also "misclassified as Coupled" (§VII-E): the
+    # the injected responses are also "misclassified as Coupled" (§VII-D): the
     # gate reads b1 = 1 for them, so only its N_GP-in-a-row rule can keep them out
     wrong = base.replace(mislabel_first_gate_updates=N_CONTAMINATED)
     conds = {"clean": base, "direct": wrong.replace(variant="direct_gp_update"), "gated": wrong}
@@ -612,7 +612,7 @@ def report(summary: dict[str, Any]) -> str:
     if "contamination" in summary:
         c = summary["contamination"]
         lines += [
-            "## GP contamination (§VII-E)",
+            "## GP contamination (§VII-D)",
             "",
             f"M = {N_CONTAMINATED} non-Coupled responses injected early (the first "
             f"{N_CONTAMINATED} initial probes). Paper (Fig. gp_contamination, "

@@ -151,18 +151,39 @@ ADDED_FIELDS = {
     "pinv_atol_mm": 1.0,
     "belief_prob_floor": 1e-12,
     "mislabel_first_gate_updates": 0,
+    "pinv_rcond": 1e-3,
+    "gp_max_points": 50,
 }
 """Record keys added after trial files were first written, with the value that
 reproduces what those files ran (the fields' defaults, which are the code's former
 fixed values): a file without them resumes as if it had them."""
 
 
+def _former_random_probes(config: dict[str, Any]) -> str:
+    """``random_probes`` of a file written before the field: the former draw (one of
+    the candidates) ran only under ``policy = "random"``; for any other policy the
+    field changes nothing, so the file reads as the default."""
+    return "candidates" if config.get("policy") == "random" else "feasible_set"
+
+
 def _stored_config(stored: dict[str, Any]) -> Any:
     """A trial file's configuration record, completed with :data:`ADDED_FIELDS`."""
     config = stored.get("config")
     if isinstance(config, dict):
-        config = {**ADDED_FIELDS, **config}
+        config = {**ADDED_FIELDS, "random_probes": _former_random_probes(config), **config}
     return config
+
+
+def _former_rule(stored: dict[str, Any]) -> bool:
+    """A file its configuration record cannot tell from a current one, but which ran
+    a rule since changed: under ``policy = "none"`` coupling-excitation probes
+    used to fire (they no longer do; a file that made none ran as now)."""
+    config = stored.get("config")
+    return (
+        isinstance(config, dict)
+        and config.get("policy") == "none"
+        and stored.get("excitation_probes", 0) != 0
+    )
 
 
 def _save(path: Path | None, result: dict[str, Any]) -> None:
@@ -222,6 +243,7 @@ def run_suite(
             # from an older trial runner, is rerun and overwritten, never reused
             if (
                 _intact(stored)
+                and not _former_rule(stored)
                 and _stored_config(stored) == _recorded(spec)
                 and stored.get("schema") == TRIAL_SCHEMA
                 and stored.get("run") == run_record(spec)

@@ -315,7 +315,7 @@ def dtr_responses(
 ) -> tuple[np.ndarray, np.ndarray, int]:
     """Which rows' α_t the DTR metrics count: (task, approach, first row with e ≤ ε_p).
 
-    Average DTR (§VII-G): α over the responses to task commands that actually
+    Average DTR (§VII): α over the responses to task commands that actually
     move the grasper (‖u‖ > ε_u). Responses to smaller commands carry breathing
     and noise, not transmission, and α (a ratio) explodes there. Same rule for
     every controller. Row t's ``dtr`` is the plant's response to row t−1's u.

@@ -304,6 +304,41 @@ def _warmed_up(**cfg):
     return ctrl, obs
 
 
+@pytest.mark.parametrize("policy", ["eig", "none"])
+def test_policy_none_makes_no_excitation_probes(policy):
+    """`policy = "none"` is the paper's no-probing variant ("only task-directed
+    control responses"): a coupling-excitation probe the learnt model asks for is
+    not made (it was, under the default excite_coupling)."""
+    ctrl, obs = _warmed_up(policy=policy)
+    assert ctrl.config.excite_coupling
+    ctrl._excitation_direction = lambda M0: np.array([1.0, 0.0])  # the model asks for one
+    cmd = ctrl.step(obs)
+    if policy == "none":
+        assert cmd.kind == "task" and ctrl.excitations == 0
+    else:
+        assert cmd.diagnostics["status"] == "excite" and ctrl.excitations == 1
+
+
+def test_gp_bound_and_pinv_cut_off_are_config_fields():
+    """The paper's unbounded 𝒟_t and plain ΔG† are reachable from the config."""
+    ctrl = CadetController(CFG, n_g=12, n_p=8, m=2, p_desired=np.zeros(8))
+    assert ctrl.gp.max_train == 50 and ctrl.gp.pinv_rcond == 1e-3
+    paper = CadetController(
+        CadetConfig.paper(pinv_atol_mm=0.0, pinv_rcond=0.0),
+        n_g=12,
+        n_p=8,
+        m=2,
+        p_desired=np.zeros(8),
+    )
+    assert paper.gp.max_train is None and paper.gp.pinv_rcond == 0.0
+    assert paper.gp.pinv_atol == 0.0
+    for name, bad in (("gp_max_points", -1), ("gp_max_points", 2.5), ("pinv_rcond", 1.0)):
+        with pytest.raises(ValueError, match=name):
+            CFG.replace(**{name: bad})
+    with pytest.raises(ValueError, match="random_probes"):
+        CFG.replace(random_probes="ball")
+
+
 def test_recheck_bookkeeping():
     """A confident Coupled belief resets the doubling; the pair's second half comes
     before anything else, Algorithm 1's probes included; only still task cycles

@@ -216,7 +216,7 @@ def test_select_returns_a_consistent_choice(policy: str) -> None:
     rng = np.random.default_rng(7)
     lik = random_likelihood(4, 3, 2, rng)
     mu, var = gp_moments(4, 3, rng)
-    prober = Prober(lik, policy=policy, rng=np.random.default_rng(8))
+    prober = Prober(lik, policy=policy, rng=np.random.default_rng(8), random_set="candidates")
     ch = prober.select(B, mu, var, np.array([1.0, 1.0]))
     assert isinstance(ch, ProbeChoice) and ch.policy == policy
     assert ch.candidates.shape == (12, 2) and ch.scores.shape == (12,)
@@ -229,9 +229,9 @@ def test_select_returns_a_consistent_choice(policy: str) -> None:
     if policy == "mi":
         assert 0.0 <= ch.score <= belief_entropy(B)
     # the same seed gives the same choice, bit for bit
-    again = Prober(lik, policy=policy, rng=np.random.default_rng(8)).select(
-        B, mu, var, np.array([1.0, 1.0])
-    )
+    again = Prober(
+        lik, policy=policy, rng=np.random.default_rng(8), random_set="candidates"
+    ).select(B, mu, var, np.array([1.0, 1.0]))
     np.testing.assert_array_equal(again.u, ch.u)
 
 
@@ -239,9 +239,36 @@ def test_random_policy_is_uniform_over_candidates() -> None:
     rng = np.random.default_rng(9)
     lik = random_likelihood(2, 2, 2, rng)
     mu, var = gp_moments(2, 2, rng)
-    prober = Prober(lik, policy="random", n_candidates=4, rng=rng)
+    prober = Prober(lik, policy="random", n_candidates=4, rng=rng, random_set="candidates")
     counts = np.bincount([prober.select(B, mu, var, None).index for _ in range(800)], minlength=4)
     assert counts.min() > 150
+
+
+@pytest.mark.parametrize("m", [2, 3])
+def test_random_policy_draws_uniformly_from_the_feasible_set(m: int) -> None:
+    """The paper's random variant samples U_probe = {‖δu‖ ≤ ε_probe} uniformly; the
+    former draw was one of the candidates (norm ε_probe, within 15° of ⟂ the task)."""
+    rng = np.random.default_rng(10)
+    lik = random_likelihood(2, 2, m, rng)
+    mu, var = gp_moments(2, 2, rng)
+    prober = Prober(lik, policy="random", magnitude=5.0, rng=np.random.default_rng(11))
+    task = np.eye(m)[0]
+    U = np.array([prober.select(B, mu, var, task).u for _ in range(4000)])
+    r = np.linalg.norm(U, axis=1)
+    assert r.max() <= 5.0
+    # uniform over the ball: P(r <= 5 q^(1/m)) = q
+    for q in (0.25, 0.5, 0.75):
+        assert abs(np.mean(r <= 5.0 * q ** (1.0 / m)) - q) < 0.03
+    cos = np.abs(U @ task) / r
+    assert np.mean(cos > math.sin(math.radians(15.0))) > 0.5  # not confined near ⟂ the task
+    # every direction: the mean direction is ~0 and each half-space gets its share
+    assert np.linalg.norm((U / r[:, None]).mean(axis=0)) < 0.05
+    ch = prober.select(B, mu, var, None)
+    assert ch.candidates.shape == (1, m) and ch.index == 0 and math.isnan(ch.score)
+    with pytest.raises(ValueError, match="task_direction"):
+        prober.select(B, mu, var, np.ones(m + 1))
+    with pytest.raises(ValueError, match="random_set"):
+        Prober(lik, policy="random", rng=rng, random_set="ball")
 
 
 def test_eig_and_mi_prefer_the_discriminative_direction() -> None:

@@ -212,7 +212,7 @@ def test_no_release_rows_only_where_the_base_runs_the_test(tmp_path):
 
 @pytest.mark.parametrize("variant", ["full", "direct_gp_update"])
 def test_contaminated_responses_are_misclassified_as_coupled(variant, monkeypatch):
-    """§VII-E: the M frozen-target responses reach the gate labelled Coupled (b1 = 1),
+    """§VII-D: the M frozen-target responses reach the gate labelled Coupled (b1 = 1),
     so the gated controller keeps them out only by its N_GP-in-a-row rule, and
     direct updating admits them; the belief itself is left alone."""
     from cadet_ppl.config import CadetConfig

@@ -173,6 +173,27 @@ def test_added_fields_match_the_config_defaults():
     assert {k: record[k] for k in ADDED_FIELDS} == ADDED_FIELDS
 
 
+def test_resume_reruns_files_of_a_former_random_draw_or_none_rule(tmp_path):
+    """A file from before random_probes ran the candidate draw: rerun under
+    policy random, reused under any other policy (the field changes nothing
+    there). A policy-none file that made excitation probes ran the former rule."""
+    for policy, edit, reused in (
+        ("random", lambda d: d["config"].pop("random_probes"), False),
+        ("eig", lambda d: d["config"].pop("random_probes"), True),
+        ("none", lambda d: d.__setitem__("excitation_probes", 1), False),
+        ("eig", lambda d: d.__setitem__("excitation_probes", 1), True),
+    ):
+        spec = TrialSpec(seed=11002, config=CadetConfig(policy=policy), max_cycles=12)
+        out = tmp_path / f"{policy}-{reused}"
+        run_suite([spec], out=out, progress=False)
+        (path,) = (out / "trials" / "trials").glob("*.json")
+        stored = json.loads(path.read_text())
+        edit(stored)
+        path.write_text(json.dumps(stored))
+        run_suite([spec], out=out, progress=False)
+        assert (json.loads(path.read_text()) == stored) is reused, (policy, reused)
+
+
 def test_resume_reruns_a_stored_trial_missing_what_the_tables_read(tmp_path):
     """A stored trial without curves.belief (or with a short one) made `eval modes
     --figures` crash with a KeyError after rewriting half the figures: now rerun."""
