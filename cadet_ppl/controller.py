@@ -41,7 +41,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from cadet_ppl.belief import ModeBelief
-from cadet_ppl.config import CadetConfig
+from cadet_ppl.config import CadetConfig, require_int
 from cadet_ppl.jacobian_gp import AdhesionJacobianGP, CoupledGate
 from cadet_ppl.likelihood import (
     CompiledLikelihood,
@@ -79,7 +79,7 @@ class Command:
 
 def trial_rng(seed: int) -> np.random.Generator:
     """The controller-side random stream of a trial (distinct from the plant's)."""
-    return np.random.default_rng(np.random.SeedSequence([int(seed), 0xCADE7]))
+    return np.random.default_rng(np.random.SeedSequence([require_int("seed", seed, 0), 0xCADE7]))
 
 
 def validate_task(
@@ -95,9 +95,21 @@ def validate_task(
 
     The workspace half-width is :func:`task_workspace`.
     """
-    p_desired = np.asarray(p_desired, dtype=float)
-    if p_desired.shape != (n_p,) or not np.all(np.isfinite(p_desired)):
-        raise ValueError(f"p_desired: expected a finite array of shape ({n_p},)")
+    n_p = require_int("n_p", n_p, 1)
+    m = require_int("m", m, 1)
+    expected = (
+        f"p_desired: expected a real array of shape ({n_p},) in mm, |p_d| < {MAX_FEATURE_MM:g}"
+    )
+    if np.iscomplexobj(p_desired):
+        raise ValueError(f"{expected}, got complex values")
+    try:
+        p_desired = np.asarray(p_desired, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{expected}, got {type(p_desired).__name__}: {exc}") from None
+    if p_desired.shape != (n_p,):
+        raise ValueError(f"{expected}, got shape {p_desired.shape}")
+    if not np.all(np.abs(p_desired) < MAX_FEATURE_MM):  # NaN fails too
+        raise ValueError(f"{expected} (observations beyond it are skipped as non-physical)")
     if m < min_m:
         raise ValueError(f"m={m}: expected an action dimension >= {min_m}")
     if u_max_mm is not None and not (float(u_max_mm) > 0 and math.isfinite(float(u_max_mm))):
@@ -179,17 +191,26 @@ def last_guard(
 def observation_arrays(obs: Observation, n_g: int, n_p: int, m: int) -> tuple[Array, Array, Array]:
     """(g, p, grasp offset) of ``obs`` as float arrays; ``ValueError`` for complex
     values or shapes other than (n_g,), (n_p,), (m,). Shared by every controller."""
+    arrays = []
     for name in ("proxy_features", "target_features", "grasp_offset_mm"):
-        if np.iscomplexobj(getattr(obs, name)):
+        if not hasattr(obs, name):
+            raise ValueError(
+                f"observation: expected an Observation (proxy_features, target_features, "
+                f"time_s, grasp_offset_mm), got {type(obs).__name__} without {name}"
+            )
+        value = getattr(obs, name)
+        if np.iscomplexobj(value):
             raise ValueError(f"observation: {name} must be real (mm), got complex values")
-    g = np.asarray(obs.proxy_features, dtype=float)
-    p = np.asarray(obs.target_features, dtype=float)
+        try:
+            arrays.append(np.asarray(value, dtype=float))
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"observation: {name} must be a real array (mm): {exc}") from None
+    g, p, offset = arrays
     if g.shape != (n_g,) or p.shape != (n_p,):
         raise ValueError(
             f"observation: expected proxy ({n_g},) and target ({n_p},) features, "
             f"got {g.shape} and {p.shape}"
         )
-    offset = np.asarray(obs.grasp_offset_mm, dtype=float)
     if offset.shape != (m,):
         raise ValueError(
             f"observation: expected grasp_offset_mm of shape ({m},), got {offset.shape}"
@@ -229,7 +250,7 @@ class CadetController:
         )
         self.workspace = task_workspace(config, workspace_mm)
         self.config = config
-        self.n_g, self.n_p, self.m = int(n_g), int(n_p), int(m)
+        self.n_g, self.n_p, self.m = require_int("n_g", n_g, 1), int(n_p), int(m)
         self.rng = trial_rng(seed)
         self._planner = planner
         self.R = np.eye(self.n_p) * config.target_noise_mm**2

@@ -115,8 +115,12 @@ class FallbackPlanner:
         horizon: int = 10,
         time_budget_s: float | None = 0.05,
     ) -> None:
-        if time_budget_s is not None and not time_budget_s > 0:
-            raise ValueError(f"time_budget_s must be None or > 0, got {time_budget_s!r}")
+        if time_budget_s is not None and (
+            isinstance(time_budget_s, bool)
+            or not isinstance(time_budget_s, (int, float))
+            or not time_budget_s > 0
+        ):
+            raise ValueError(f"time_budget_s must be None or a number > 0, got {time_budget_s!r}")
         self.stages = list(stages)
         self.n_p, self.m, self.horizon = n_p, m, horizon
         self.time_budget_s = time_budget_s
@@ -162,7 +166,7 @@ class FallbackPlanner:
                 clipped = bool(np.max(np.abs(guarded - u)) > CLIP_FLAG_MM)
             accept = getattr(stage, "accept", None)
             if accept is not None:
-                accept(guarded)
+                accept(guarded.copy())  # the stage's warm start: the caller's copy is its own
             return PlannerResult(
                 u_sequence=guarded,
                 status="optimal",

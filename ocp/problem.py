@@ -53,6 +53,8 @@ __all__ = [
 
 def _array(name: str, value: Any, shape: tuple[int, ...] | None = None) -> FloatArray:
     """A finite float64 read-only copy of ``value``; ValueError naming ``name``."""
+    if np.iscomplexobj(value):
+        raise ValueError(f"{name} must be a real array, got complex values")
     try:
         arr = np.array(value, dtype=np.float64)
     except (TypeError, ValueError) as exc:

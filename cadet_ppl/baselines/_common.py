@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from cadet_ppl.config import CadetConfig
+from cadet_ppl.config import CadetConfig, require_int
 from cadet_ppl.controller import (
     KIND_HOLD,
     KIND_PROBE,
@@ -118,7 +118,7 @@ class BaselineController:
         )
         self.workspace = task_workspace(config, workspace_mm)
         self.config = config
-        self.n_g, self.n_p, self.m = int(n_g), int(n_p), int(m)
+        self.n_g, self.n_p, self.m = require_int("n_g", n_g, 1), int(n_p), int(m)
         # the same stream, so the same exploratory moves, as CadetController
         self.initial_probes = InitialProbes(trial_rng(seed), self.m, config.probe_magnitude_mm)
         self.settlement = Settlement.from_config(config)

@@ -76,6 +76,32 @@ def test_bad_observation_shape():
         CadetController(CFG, n_g=12, n_p=8, m=2, p_desired=np.zeros(7))
 
 
+def test_bad_task_and_arguments_are_refused_naming_the_field():
+    """A p_d no observation could reach (|p| >= 1e6 mm, where observations are
+    skipped) stalled the MPC silently; complex values were cut to their real part;
+    seed 1.5 ran seed 1's trial and n_g 12.7 became 12."""
+    for bad in (np.full(8, 1e6), np.full(8, 1e200), np.zeros(8) + 3j, ["x"] * 8):
+        with pytest.raises(ValueError, match="p_desired"):
+            CadetController(CFG, n_g=12, n_p=8, m=2, p_desired=bad)
+    for name, kwargs in (
+        ("seed", {"seed": 1.5}),
+        ("seed", {"seed": -1}),
+        ("seed", {"seed": None}),
+        ("n_g", {"n_g": 12.7}),
+        ("n_p", {"n_p": 8.0}),
+    ):
+        args = {"n_g": 12, "n_p": 8, "m": 2, "p_desired": np.zeros(8), **kwargs}
+        with pytest.raises(ValueError, match=name):
+            CadetController(CFG, **args)
+    ctrl = CadetController(CFG, n_g=12, n_p=8, m=2, p_desired=np.zeros(8))
+    g = np.zeros(12).astype(object)
+    g[0] = "a"
+    with pytest.raises(ValueError, match="proxy_features must be a real array"):
+        ctrl.step(Observation(g, np.zeros(8), 0.0, np.zeros(2)))
+    with pytest.raises(ValueError, match="expected an Observation"):
+        ctrl.step((np.zeros(12), np.zeros(8), 0.0, np.zeros(2)))
+
+
 def test_bad_grasp_offset_holds_or_raises():
     """A non-finite grasp offset leaves the workspace limit undecidable: the cycle
     holds. An offset of the wrong shape is a caller's error."""

@@ -198,3 +198,19 @@ def test_a_badly_scaled_problem_skips_ipopt_and_stays_within_budget() -> None:
     assert BADLY_SCALED_STATUS in res.reason
     assert np.all(np.abs(res.u_sequence) <= huge.u_max + 1e-9)
     assert planner.solve(base).backend == "ipopt"  # ordinary problems still go to IPOPT
+
+
+def test_the_returned_plan_is_not_the_warm_start(problem):
+    """u_sequence was the array IPOPT kept as its next warm start: a caller zeroing
+    it changed the next solve's bits."""
+    a, b = make_planner("ipopt", N_P, M, T), make_planner("ipopt", N_P, M, T)
+    ra, rb = a.solve(problem), b.solve(problem)
+    ra.u_sequence[...] = 0.0  # the caller's copy
+    np.testing.assert_array_equal(a.solve(problem).u_sequence, b.solve(problem).u_sequence)
+    assert np.any(rb.u_sequence != 0.0)
+
+
+def test_a_time_budget_must_be_a_number():
+    for bad in ("0.05", True, 0, -1.0):
+        with pytest.raises(ValueError, match="time_budget_s"):
+            make_planner("osqp", N_P, M, T, time_budget_s=bad)

@@ -40,6 +40,8 @@ def _ok(**kw):
         ({"strain": (np.ones((3, M)), np.zeros(3), np.zeros(3), 0.0)}, "strain.s_max"),
         ({"strain": (np.ones((3, M + 1)), np.zeros(3), np.zeros(3), 1.0)}, "strain.J_g"),
         ({"strain": "tight"}, "strain"),
+        ({"p_t": np.zeros(N_P) + 1j}, "p_t"),
+        ({"M": np.ones((N_P, M)) * (1 + 1j)}, "M"),
     ],
 )
 def test_bad_input_raises_naming_the_argument(kw, name):
