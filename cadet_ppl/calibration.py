@@ -45,8 +45,10 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import random
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -97,6 +99,31 @@ class CalibrationPriors:
     noise_log_sd: float = 1.0
     switch: tuple[float, float] = (1.0, 20.0)
 
+    def __post_init__(self) -> None:
+        for name in ("lambda_b", "switch"):
+            ab = getattr(self, name)
+            if not (
+                isinstance(ab, (tuple, list))
+                and len(ab) == 2
+                and all(_positive_number(v) for v in ab)
+            ):
+                raise ValueError(
+                    f"CalibrationPriors.{name}={ab!r}: expected (a, b), two finite numbers > 0"
+                )
+        for name in ("noise_median_mm", "noise_log_sd"):
+            v = getattr(self, name)
+            if not _positive_number(v):
+                raise ValueError(f"CalibrationPriors.{name}={v!r}: expected a finite number > 0")
+
+
+def _positive_number(v: Any) -> bool:
+    return (
+        isinstance(v, (int, float, np.floating))
+        and not isinstance(v, bool)
+        and math.isfinite(v)
+        and v > 0
+    )
+
 
 def calibration_model(
     trials: Sequence[TrialResponses],
@@ -108,6 +135,8 @@ def calibration_model(
     """The calibration model (module docstring). Global sites: ``lambda_b``,
     ``target_noise_mm`` (σ_R), ``switch_prob`` (ε). ``emissions``: precomputed
     :class:`~cadet_ppl.hmm.EmissionModel` per trial (built here if None)."""
+    if enumeration not in ENUMERATE:
+        raise ValueError(f"enumeration={enumeration!r}: expected one of {', '.join(ENUMERATE)}")
     lam = pyro.sample(
         "lambda_b",
         dist.Beta(
@@ -301,7 +330,8 @@ def calibrate_svi(
     space) started at the MAP of a first ``AutoDelta`` run (a third of ``steps``),
     intervals from ``num_draws`` guide draws; ``"delta"``: ``AutoDelta``
     (MAP; the interval collapses to the point). Deterministic given ``seed``
-    (the global Pyro/torch RNG state is saved and restored).
+    (in [0, 2³² − 1]); the global torch, numpy and Python ``random`` states are
+    saved and restored.
 
     Defaults (1000 steps, Adam from lr 0.02): on 12 synthetic logs (60 cycles,
     true λ_b = 0.3) the posterior mean of λ_b sat 0.0008 ± 0.0001 above the MAP,
@@ -327,8 +357,7 @@ def calibrate_svi(
 
     loss = TraceEnum_ELBO(max_plate_nesting=0) if enumeration == "pyro" else Trace_ELBO()
     exposed = poutine.block(model, expose=list(PARAMS))
-    with pyro.get_param_store().scope(), torch.random.fork_rng(devices=[]):
-        pyro.set_rng_seed(int(seed))
+    with pyro.get_param_store().scope(), _seeded(seed):
         losses: list[float] = []
         init: Any = init_to_median
         n_map = steps if guide == "delta" else steps // 3
@@ -346,6 +375,28 @@ def calibrate_svi(
             draws = auto()
     samples = {k: draws[k].detach().numpy().astype(np.float64).reshape(-1) for k in PARAMS}
     return _result(f"svi-{guide}", trials, samples, losses)
+
+
+MAX_SEED = 2**32 - 1
+"""Largest seed ``pyro.set_rng_seed`` takes (numpy's legacy seed range)."""
+
+
+@contextmanager
+def _seeded(seed: int) -> Iterator[None]:
+    """Run the block under ``pyro.set_rng_seed(seed)``, then restore every generator
+    it reseeds (torch's, numpy's global and Python's ``random``): a caller's own
+    streams go on as if the calibration had not run."""
+    if seed > MAX_SEED:
+        raise ValueError(f"seed={seed!r}: expected an integer in [0, {MAX_SEED}]")
+    # pyro.set_rng_seed seeds the legacy global numpy stream: it is restored, not used
+    py_state, np_state = random.getstate(), np.random.get_state()  # noqa: NPY002
+    try:
+        with torch.random.fork_rng(devices=[]):
+            pyro.set_rng_seed(int(seed))
+            yield
+    finally:
+        random.setstate(py_state)
+        np.random.set_state(np_state)  # noqa: NPY002
 
 
 def _run_svi(model: Any, guide: Any, loss: Any, lr: float, steps: int) -> list[float]:
@@ -388,8 +439,7 @@ def calibrate_nuts(
         strategy = init_to_value(
             values={k: torch.tensor(float(v), dtype=DTYPE) for k, v in init.items()}
         )
-    with torch.random.fork_rng(devices=[]):
-        pyro.set_rng_seed(int(seed))
+    with _seeded(seed):
         kernel = NUTS(model, max_tree_depth=max_tree_depth, init_strategy=strategy)
         mcmc = MCMC(
             kernel,

@@ -21,8 +21,11 @@ What this module provides:
 
 * :func:`responses_from_log` — the responses 𝒴_t = (g_{t+1} − g_t, p_{t+1} − p_t)
   to u_t of a trial log, with P_n fitted from the first N_0 probe cycles exactly
-  as the controller does (:func:`cadet_ppl.proxy_response.fit_proxy_response`),
-  and the offline coupling (μ_J, var_J) of :func:`estimate_coupling`;
+  as the controller does (:func:`cadet_ppl.proxy_response.fit_proxy_response`
+  with the log's λ_b and Σ_n settings ``sigma_n_shrinkage``,
+  ``sigma_n_floor_mm2``, ``sigma_n_unbiased``), and the offline coupling
+  (μ_J, var_J) of :func:`estimate_coupling`. The Coupled emission is eq. L=1's
+  form: a log's errors-in-variables term (``eiv_noise_mm`` > 0) is not in it;
 * :func:`emission_log_likelihoods` — log L(𝒴_t | τ=k, u_t) for all cycles at once,
   built from :func:`cadet_ppl.scm.proxy_response_dist` and
   :func:`cadet_ppl.scm.target_response_dist`, differentiable in λ_b and R_noise;
@@ -63,8 +66,13 @@ from pyro import poutine
 from pyro.ops.indexing import Vindex
 
 from cadet_ppl import scm
+from cadet_ppl.config import require_int
 from cadet_ppl.plant import MAX_FEATURE_MM
-from cadet_ppl.proxy_response import ProxyResponse, fit_proxy_response
+from cadet_ppl.proxy_response import (
+    DEFAULT_VARIANCE_FLOOR_MM2,
+    ProxyResponse,
+    fit_proxy_response,
+)
 from cadet_ppl.trial_log import KINDS, TrialLog, load_trial
 
 Array = NDArray[np.float64]
@@ -160,6 +168,34 @@ def _config_value(log: TrialLog, name: str, default: Any, kind: type = float) ->
     return v
 
 
+def _sigma_n_options(log: TrialLog, src: str) -> dict[str, Any]:
+    """The logged Σ_n settings as :func:`fit_proxy_response` arguments (a log written
+    before they were recorded ran the defaults)."""
+    cfg = log.summary.get("config") if isinstance(log.summary, dict) else None
+    cfg = cfg if isinstance(cfg, dict) else {}
+    shrink = cfg.get("sigma_n_shrinkage", "ledoit_wolf")
+    if shrink not in ("ledoit_wolf", "none"):
+        raise ValueError(
+            f"{src}: summary.json: config.sigma_n_shrinkage={shrink!r}: "
+            "expected 'ledoit_wolf' or 'none'"
+        )
+    unbiased = cfg.get("sigma_n_unbiased", False)
+    if not isinstance(unbiased, bool):
+        raise ValueError(
+            f"{src}: summary.json: config.sigma_n_unbiased={unbiased!r}: expected true or false"
+        )
+    floor = _config_value(log, "sigma_n_floor_mm2", DEFAULT_VARIANCE_FLOOR_MM2)
+    if floor < 0:
+        raise ValueError(
+            f"{src}: summary.json: config.sigma_n_floor_mm2={floor!r}: expected a number >= 0"
+        )
+    return {
+        "shrinkage": None if shrink == "ledoit_wolf" else 0.0,
+        "variance_floor": float(floor),
+        "unbiased": unbiased,
+    }
+
+
 def responses_from_log(
     log: TrialLog | str | Path,
     *,
@@ -191,6 +227,13 @@ def responses_from_log(
             raise ValueError(f"{p}: no such trial directory")
         log = load_trial(p)
     src = str(log.path) if log.path is not None else "trial log"
+    if n_initial is not None:
+        require_int("n_initial", n_initial, 1)
+    for name, v in (("lambda_b", lambda_b), ("target_noise_mm", target_noise_mm)):
+        if v is not None and not (
+            isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0
+        ):
+            raise ValueError(f"{name}={v!r}: expected None or a finite number > 0")
     n0 = int(
         n_initial
         if n_initial is not None
@@ -202,6 +245,7 @@ def responses_from_log(
         if target_noise_mm is not None
         else _config_value(log, "target_noise_mm", 0.3)
     )
+    fit_options = _sigma_n_options(log, src)
     if n0 < 1:
         raise ValueError(f"{src}: n_initial={n0}: expected N_0 >= 1")
     g, p_, u = (np.asarray(log[c], dtype=np.float64) for c in ("g", "p", "u"))
@@ -242,7 +286,7 @@ def responses_from_log(
         )
     dg, dp = np.where(valid[:, None], dg, 0.0), np.where(valid[:, None], dp, 0.0)
     uu = np.where(valid[:, None], uu, 0.0)
-    proxy = fit_proxy_response(uu[:n0], dg[:n0], lam)
+    proxy = fit_proxy_response(uu[:n0], dg[:n0], lam, **fit_options)
     fb = belief[1:].copy()
     t_idx = np.arange(n - 1)
     f_valid = (t_idx >= n0 - 1) & np.isfinite(fb).all(1)

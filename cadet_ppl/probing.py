@@ -11,9 +11,9 @@ candidate under the predictive distribution of eq.
     predictive mixture, ½ log det(2πe Σ̄) (:func:`moment_matched_entropy`). It
     ranks probes well, but it is a *score*, not an information quantity: it is
     a differential entropy of 𝒴 (its value depends on the units of 𝒴, mm), not
-    nats of information about the mode τ, and it typically exceeds H(b), which
-    no information about τ can. Despite the policy's name it is not an EIG; the
-    information quantity is ``mi``.
+    nats of information about the mode τ: it can lie above H(b), which no
+    information about τ can, or below 0. Despite the policy's name it is not an
+    EIG; the information quantity is ``mi``.
 ``mi``
     Beyond the paper: a calibrated estimate of the true mutual information
     I(τ; 𝒴 | H_t, do(δu)) with τ enumerated (:func:`mutual_information`),

@@ -153,6 +153,14 @@ class ScmParameters:
     eiv_var: float = 0.0
 
     def __post_init__(self) -> None:
+        for name in ("A_n", "Sigma_n", "lambda_b", "R_noise", "eiv_var"):
+            v = getattr(self, name)
+            if isinstance(v, Tensor) and v.requires_grad:
+                raise ValueError(
+                    f"{name}: ScmParameters holds fixed values, got a tensor that requires "
+                    "grad (it would be detached silently); to learn λ_b or R_noise use "
+                    "cadet_ppl.calibration (calibration_model, calibrate_svi)"
+                )
         A = np.asarray(_t(self.A_n).numpy())
         if A.ndim != 2:
             raise ValueError(f"A_n: expected a 2-D array (n_g, m), got shape {A.shape}")
@@ -503,7 +511,7 @@ def mode_posterior(
     tr = _enumerated_trace(params, u_t, dg_t, dp_t, mu_t, var_t, b)
     joint = tr.nodes["tau"]["log_prob"] + tr.nodes["dg"]["log_prob"] + tr.nodes["dp"]["log_prob"]
     joint = joint - torch.logsumexp(joint, dim=0, keepdim=True)
-    return _to_batch_last(joint.exp(), tuple(u_t.shape[:-1])).numpy()
+    return _to_batch_last(joint.exp(), tuple(u_t.shape[:-1])).detach().numpy()
 
 
 @dataclass(frozen=True)

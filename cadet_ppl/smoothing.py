@@ -165,7 +165,7 @@ def detection_cycle(
 
 def _segments(modes: NDArray[np.int64], min_run: int) -> list[tuple[int, int, int]]:
     """Runs (start, end, mode) of ``modes``, dropping runs shorter than ``min_run`` (merged
-    into the preceding run)."""
+    into the preceding run; a short first run into the one after it)."""
     runs: list[list[int]] = []
     for t, k in enumerate(modes.tolist()):
         if runs and runs[-1][2] == k:
@@ -178,6 +178,9 @@ def _segments(modes: NDArray[np.int64], min_run: int) -> list[tuple[int, int, in
             merged[-1][1] = r[1]
         else:
             merged.append(r)
+    if len(merged) > 1 and merged[0][1] - merged[0][0] < min_run:
+        start = merged.pop(0)[0]
+        merged[0][0] = start
     return [(a, b, k) for a, b, k in merged]
 
 

@@ -167,6 +167,42 @@ def test_seeded_bit_for_bit_and_param_store_left_clean(tiny_log):
     assert all(np.array_equal(a.samples[k], b.samples[k]) for k in cal.PARAMS)
 
 
+def test_calibration_leaves_the_callers_numpy_and_random_streams_alone(tiny_log):
+    """pyro.set_rng_seed reseeds numpy's global and Python's random streams too; only
+    torch's was restored, so a loop of calibrations repeated its callers' draws."""
+    import random
+
+    trials = [responses_from_log(tiny_log)]
+    np.random.seed(5)  # noqa: NPY002
+    random.seed(5)
+    expected = (np.random.rand(3), [random.random() for _ in range(3)])  # noqa: NPY002
+    np.random.seed(5)  # noqa: NPY002
+    random.seed(5)
+    got_np, got_py = [np.random.rand()], [random.random()]  # noqa: NPY002
+    cal.calibrate_svi(trials, steps=3, num_draws=5)
+    got_np.append(np.random.rand())  # noqa: NPY002
+    got_py.append(random.random())
+    cal.calibrate_nuts(trials, num_samples=2, warmup_steps=2)
+    got_np.append(np.random.rand())  # noqa: NPY002
+    got_py.append(random.random())
+    np.testing.assert_array_equal(got_np, expected[0])
+    assert got_py == expected[1]
+
+
+@pytest.mark.parametrize(
+    "kw, match",
+    [
+        (dict(noise_median_mm=0.0), "noise_median_mm=0.0"),
+        (dict(noise_log_sd=-1.0), "noise_log_sd=-1.0"),
+        (dict(lambda_b=(2.0,)), "lambda_b"),
+        (dict(switch=(1.0, float("nan"))), "switch"),
+    ],
+)
+def test_priors_are_checked_naming_the_field(kw, match):
+    with pytest.raises(ValueError, match=f"CalibrationPriors.{match}"):
+        cal.CalibrationPriors(**kw)
+
+
 def test_calibrate_refuses_bad_flags_before_work(tmp_path, capsys):
     from cadet_ppl.cli import main as cadet_main
 
@@ -237,6 +273,9 @@ def test_effective_samples_of_a_mixing_chain():
         ("nuts", dict(init={"lambda_b": 1.5}), r"init\['lambda_b'\]=1.5: expected .* \(0, 1\)"),
         ("nuts", dict(init={"lamda_b": 0.3}), r"init\['lamda_b'\]: unknown parameter"),
         ("nuts", dict(init={"target_noise_mm": 0.0}), r"init\['target_noise_mm'\]"),
+        ("svi", dict(seed=2**32), r"seed=4294967296: expected an integer in \[0, 4294967295\]"),
+        ("nuts", dict(seed=2**32), "seed=4294967296"),
+        ("svi", dict(enumeration="Pyro"), "enumeration='Pyro'"),
     ],
 )
 def test_python_calibration_api_refuses_bad_arguments(tiny_log, fn, kw, match):

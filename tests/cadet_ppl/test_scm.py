@@ -166,6 +166,28 @@ def test_sampled_modes_have_the_scm_means(mode):
         np.testing.assert_allclose(np.cov(resid.T), R, atol=0.01)
 
 
+def test_gradient_tensors_are_named_not_crashed_on_or_detached():
+    """mode_posterior called .numpy() on a belief that requires grad; ScmParameters
+    crashed on A_n / R_noise with grad and silently detached a λ_b tensor."""
+    _, proxy, R, mu_J, var_J = make_case(8)
+    params = scm.ScmParameters.from_proxy(proxy, R)
+    u = np.array([3.0, -2.0])
+    dg, dp = proxy.A_n @ u, mu_J @ (proxy.A_n @ u)
+    b = torch.tensor([0.2, 0.5, 0.3], dtype=torch.float64, requires_grad=True)
+    post = scm.mode_posterior(params, u, dg, dp, mu_J=mu_J, var_J=var_J, belief=b)
+    ref = scm.mode_posterior(params, u, dg, dp, mu_J=mu_J, var_J=var_J, belief=b.detach())
+    np.testing.assert_allclose(post, ref)
+    T = torch.tensor
+    A, S = proxy.A_n, proxy.Sigma_n
+    for name, args in (
+        ("A_n", (T(A, requires_grad=True), T(S), 0.4, T(R))),
+        ("R_noise", (T(A), T(S), 0.4, T(R, requires_grad=True))),
+        ("lambda_b", (T(A), T(S), T(0.4, dtype=torch.float64, requires_grad=True), T(R))),
+    ):
+        with pytest.raises(ValueError, match=f"^{name}: ScmParameters holds fixed values"):
+            scm.ScmParameters(*args)
+
+
 def test_bad_inputs_raise_value_errors_naming_the_argument():
     _, proxy, R, mu_J, var_J = make_case(7)
     params = scm.ScmParameters.from_proxy(proxy, R)

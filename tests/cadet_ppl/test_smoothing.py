@@ -92,6 +92,53 @@ def test_responses_align_with_log_and_fit_pn_like_controller(tiny_log):
     assert np.all(np.isnan(r.filter_belief[:9])) and not r.filter_valid[:9].any()
 
 
+def test_responses_fit_pn_with_the_logs_sigma_n_settings(tiny_log, tmp_path):
+    """The log's sigma_n_* settings were ignored: offline P_n had another Σ_n than
+    the controller's for a non-default config."""
+    import shutil
+
+    d = tmp_path / "log"
+    shutil.copytree(tiny_log, d)
+    summary = json.loads((d / "summary.json").read_text())
+    summary.setdefault("config", {}).update(
+        sigma_n_shrinkage="none", sigma_n_unbiased=True, sigma_n_floor_mm2=0.02
+    )
+    (d / "summary.json").write_text(json.dumps(summary))
+    log = load_trial(d)
+    r = hmm.responses_from_log(log)
+    g, u = log["g"], log["u"]
+    ref = fit_proxy_response(
+        u[:10], (g[1:] - g[:-1])[:10], 0.4, shrinkage=0.0, unbiased=True, variance_floor=0.02
+    )
+    np.testing.assert_array_equal(r.proxy.Sigma_n, ref.Sigma_n)
+    summary["config"]["sigma_n_shrinkage"] = "oas"
+    (d / "summary.json").write_text(json.dumps(summary))
+    with pytest.raises(ValueError, match="sigma_n_shrinkage='oas'"):
+        hmm.responses_from_log(d)
+
+
+@pytest.mark.parametrize(
+    "kw, match",
+    [
+        (dict(target_noise_mm=0.0), "target_noise_mm=0.0"),
+        (dict(target_noise_mm=-0.3), "target_noise_mm=-0.3"),
+        (dict(lambda_b=float("nan")), "lambda_b=nan"),
+        (dict(n_initial=10.7), "n_initial=10.7"),
+    ],
+)
+def test_responses_refuse_bad_explicit_arguments(tiny_log, kw, match):
+    with pytest.raises(ValueError, match=match):
+        hmm.responses_from_log(tiny_log, **kw)
+
+
+def test_a_short_first_run_is_merged_like_any_other():
+    """min_run applied to every run but the first: a 2-cycle run at the start was a change."""
+    modes = np.array([0, 0] + [1] * 10 + [2] * 2 + [1] * 5)
+    assert smoothing._segments(modes, 3) == [(0, 19, 1)]
+    assert smoothing._segments(np.array([0, 0, 1, 1]), 3) == [(0, 4, 0)]  # both short
+    assert smoothing._segments(np.array([0, 0]), 3) == [(0, 2, 0)]
+
+
 def test_emissions_match_compiled_likelihood(tiny_log):
     r = hmm.responses_from_log(tiny_log)
     le = hmm.emission_log_likelihoods(r, 0.35, 0.4).numpy()
