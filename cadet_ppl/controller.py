@@ -218,6 +218,17 @@ def observation_arrays(obs: Observation, n_g: int, n_p: int, m: int) -> tuple[Ar
     return g, p, offset
 
 
+def observation_time(obs: Observation, last_time: float) -> float | None:
+    """``obs.time_s`` as a float when it is later than ``last_time``, else None: the
+    observation is stale (a frozen or replayed stream, or a non-finite time) and
+    the cycle holds. Shared by every controller. ValueError unless a real number."""
+    t = getattr(obs, "time_s", None)
+    if isinstance(t, bool) or not isinstance(t, (int, float, np.integer, np.floating)):
+        raise ValueError(f"observation: time_s must be a real number (s), got {t!r}")
+    t = float(t)
+    return t if math.isfinite(t) and t > last_time else None
+
+
 class CadetController:
     """The CADeT controller (Algorithm 1).
 
@@ -291,6 +302,8 @@ class CadetController:
         self._recheck_return: Array | None = None  # second half of a re-check pair
         self._coupled_seen = False  # the belief was confidently Coupled in this trial
         self._still_cycles = 0  # consecutive task cycles with ‖u‖ ≤ ε_u
+        self._last_time = -math.inf  # time_s of the last observation not stale
+        self.n_stale = 0  # cycles held because the observation was not newer
         self._recheck_round = 0  # re-checks since the belief was last confidently Coupled
         self._prev: Observation | None = None
         self._prev_cycle = 0  # the cycle whose observation is self._prev
@@ -326,7 +339,16 @@ class CadetController:
     def step(self, obs: Observation) -> Command:
         """One control cycle: digest 𝒴_{t−1}, then choose u_t (Algorithm 1)."""
         g, p, offset = observation_arrays(obs, self.n_g, self.n_p, self.m)
+        t = observation_time(obs, self._last_time)
         self.cycle += 1
+        if t is None:
+            # not newer than the last observation: commands may have gone unanswered
+            # (a frozen stream would otherwise be answered at full rate, open loop)
+            self.n_stale += 1
+            self._prev = None
+            self._last_u = np.zeros(self.m)
+            return self._emit(np.zeros(self.m), KIND_HOLD, p, status="stale_observation")
+        self._last_time = t
         self._offset = offset if np.all(np.abs(offset) < MAX_FEATURE_MM) else None
         if not (np.all(np.abs(g) < MAX_FEATURE_MM) and np.all(np.abs(p) < MAX_FEATURE_MM)):
             finite = np.all(np.isfinite(p))

@@ -46,6 +46,7 @@ from cadet_ppl.controller import (
     InitialProbes,
     last_guard,
     observation_arrays,
+    observation_time,
     task_workspace,
     trial_rng,
     validate_task,
@@ -125,6 +126,7 @@ class BaselineController:
         self.probes = 0  # no information-guided probes (only the N_0 shared ones)
         self.initialised = False
         self.cycle = 0
+        self._last_time = -math.inf  # time_s of the last observation not stale
         self.samples: list[Sample] = []
         self._prev: Observation | None = None
         self._offset: Array | None = None  # this cycle's grasp offset (None: not usable)
@@ -153,7 +155,12 @@ class BaselineController:
     def step(self, obs: Observation) -> Command:
         """One control cycle: digest the last response, then choose u_t."""
         g, p, offset = observation_arrays(obs, self.n_g, self.n_p, self.m)
+        t = observation_time(obs, self._last_time)
         self.cycle += 1
+        if t is None:  # not newer than the last observation (see CadetController.step)
+            self._prev, self._last_u = None, np.zeros(self.m)
+            return self._emit(np.zeros(self.m), KIND_HOLD, p, "stale_observation")
+        self._last_time = t
         self._offset = offset if np.all(np.abs(offset) < MAX_FEATURE_MM) else None
         if not (np.all(np.abs(g) < MAX_FEATURE_MM) and np.all(np.abs(p) < MAX_FEATURE_MM)):
             self._prev, self._last_u = None, np.zeros(self.m)

@@ -275,8 +275,8 @@ def test_probes_stay_in_the_workspace_at_its_edge(name):
     obs, _ = plant.reset_plant(0)
     ctrl = make(name, plant)
     edge = np.array([40.0, -40.0])
-    for _ in range(CadetConfig().n_initial_probes):
-        cmd = ctrl.step(Observation(obs.proxy_features, obs.target_features, 0.0, edge))
+    for k in range(CadetConfig().n_initial_probes):
+        cmd = ctrl.step(Observation(obs.proxy_features, obs.target_features, 0.1 * k, edge))
         assert cmd.kind == "probe"
         assert np.all(np.abs(edge + cmd.u) <= 40.0 + 1e-12)
 

@@ -102,12 +102,34 @@ def test_bad_task_and_arguments_are_refused_naming_the_field():
         ctrl.step((np.zeros(12), np.zeros(8), 0.0, np.zeros(2)))
 
 
+def test_a_frozen_or_replayed_stream_holds():
+    """The same observation fed again (a frozen stream: the robot moved, the sensor
+    did not) was answered with u_max commands every cycle, 1350 mm in 270 cycles
+    against a 40 mm workspace. An observation not newer than the last one holds."""
+    plant = LinearPlant("coupled", 10006)
+    obs, _ = plant.reset_plant(10006)
+    ctrl = CadetController(CFG, n_g=12, n_p=8, m=2, p_desired=plant.desired_target)
+    for _ in range(30):
+        frozen = obs
+        obs, _ = plant.apply(ctrl.step(obs).u)
+    for t in (frozen.time_s, frozen.time_s - 0.1, float("nan"), float("inf")):
+        cmd = ctrl.step(dataclasses.replace(obs, time_s=t))
+        assert cmd.kind == "hold" and cmd.diagnostics["status"] == "stale_observation"
+        np.testing.assert_array_equal(cmd.u, 0.0)
+    assert ctrl.n_stale == 4
+    assert ctrl.step(obs).diagnostics["status"] != "stale_observation"  # newer: goes on
+    for _ in range(20):
+        assert ctrl.step(obs).kind == "hold"  # the same one again
+    with pytest.raises(ValueError, match="time_s must be a real number"):
+        ctrl.step(dataclasses.replace(obs, time_s="now"))
+
+
 def test_bad_grasp_offset_holds_or_raises():
     """A non-finite grasp offset leaves the workspace limit undecidable: the cycle
     holds. An offset of the wrong shape is a caller's error."""
     ctrl = CadetController(CFG, n_g=12, n_p=8, m=2, p_desired=np.zeros(8))
-    for off in (np.full(2, np.nan), np.array([np.inf, 0.0])):
-        cmd = ctrl.step(Observation(np.zeros(12), np.ones(8), 0.0, off))
+    for k, off in enumerate((np.full(2, np.nan), np.array([np.inf, 0.0]))):
+        cmd = ctrl.step(Observation(np.zeros(12), np.ones(8), 0.1 * k, off))
         assert cmd.kind == "hold" and cmd.diagnostics["status"] == "unknown_offset"
         np.testing.assert_array_equal(cmd.u, 0.0)
     for off in (np.zeros(3), 0.0):
@@ -370,18 +392,19 @@ def test_recheck_bookkeeping():
     before anything else, Algorithm 1's probes included; only still task cycles
     count towards the wait."""
     ctrl, obs = _warmed_up()
+    later = (dataclasses.replace(obs, time_s=obs.time_s + 0.1 * k) for k in range(3))
     ctrl._recheck_round = 3
-    ctrl.step(obs)
+    ctrl.step(next(later))
     assert ctrl._recheck_round == 0
     back = np.array([1.5, -2.0])
     ctrl._recheck_return = back.copy()
     ctrl.belief.reset()  # an open belief: Algorithm 1 would probe now
-    cmd = ctrl.step(obs)
+    cmd = ctrl.step(next(later))
     assert cmd.diagnostics["status"] == "recheck" and ctrl._recheck_return is None
     np.testing.assert_array_equal(cmd.u, back)
     ctrl._still_cycles = 5
     ctrl.settlement.count = ctrl.settlement.n_cycles  # settled: the next cycle holds
-    assert ctrl.step(obs).kind == "hold" and ctrl._still_cycles == 0
+    assert ctrl.step(next(later)).kind == "hold" and ctrl._still_cycles == 0
 
 
 def _lost_and_restored(recheck_cycles, seed=10005, lost=(11, 40)):
