@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import contextlib
 import io
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -46,6 +47,12 @@ OSQP_SETTINGS: dict[str, Any] = {
     "adaptive_rho": True,
 }
 """Defaults; ``make_planner(osqp_settings=...)`` overrides single keys."""
+
+FLAT_COST = 1e-3
+"""A cost whose largest coefficient (of P and q) is below this is scaled up to
+about 1 before the solve: with every coefficient far below ``eps_abs``'s scale,
+OSQP reported "solved" at s = 0 (measured: M ~ 1e-12, r = 1e-9, u0 = 0 against
+the optimum [−0.18, −0.15] mm). Costs at this scale or above are solved as given."""
 
 
 class _Discard(io.TextIOBase):
@@ -146,10 +153,18 @@ class OsqpBackend:
         box = np.full(T * m, problem.u_max)
         lo = np.concatenate([lb[: T * m], -box, lb[T * m :]])
         hi = np.concatenate([ub[: T * m], box, ub[T * m :]])
-        kw: dict[str, Any] = {"Px": s.p_values(G, problem.q_weight, problem.r_weight)}
+        Px = s.p_values(G, problem.q_weight, problem.r_weight)
+        q = 2.0 * problem.q_weight * np.tile(h, T)
+        size = max(float(np.max(np.abs(Px))), float(np.max(np.abs(q))))
+        if 0.0 < size < FLAT_COST:
+            # OSQP's absolute tolerance would accept s = 0 on so flat a cost: scale the
+            # cost up by a power of two (exact; the minimiser is unchanged)
+            scale = 2.0 ** -math.floor(math.log2(size))
+            Px, q = Px * scale, q * scale
+        kw: dict[str, Any] = {"Px": Px}
         if problem.strain is not None:
             kw["Ax"] = s.a_values(problem.strain.J_g)
-        s.prob.update(q=2.0 * problem.q_weight * np.tile(h, T), l=lo, u=hi, **kw)
+        s.prob.update(q=q, l=lo, u=hi, **kw)
         with _quiet():
             res = s.prob.solve(raise_error=False)
         status = str(res.info.status)

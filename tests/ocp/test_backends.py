@@ -149,3 +149,19 @@ def test_default_chain_answers_with_ipopt(codegen_cache, instances):
     res = planner.solve(instances[1])
     assert res.backend == "ipopt" and res.status == "optimal" and res.reason == ""
     assert res.solve_time_s > 0 and res.u0.shape == (M,)
+
+
+def test_osqp_solves_a_flat_cost_instead_of_stopping_at_zero():
+    """With every cost coefficient far below eps_abs's scale (M ~ 1e-12, r = 1e-9)
+    OSQP reported 'solved' at u = 0; the optimum is [-0.18, -0.15] mm."""
+    flat = np.random.default_rng(3).normal(size=(8, 2)) * 0.3e-12
+    for r in (1e-9, 1e-8):
+        pr = MPCProblem(
+            p_t=np.zeros(8), p_d=np.full(8, 30.0), M=flat, offset=np.zeros(2), r_weight=r
+        )
+        qp = stack_qp(pr, 10)
+        exact = np.clip(-np.linalg.solve(qp.H, qp.f), -5, 5)  # the box is inactive here
+        planner = make_planner("osqp", n_p=8, m=2, horizon=10, time_budget_s=None, fallback=False)
+        res = planner.solve(pr)
+        assert res.backend == "osqp"
+        np.testing.assert_allclose(res.u_sequence.ravel(), exact, atol=1e-6)
