@@ -32,14 +32,20 @@ def observation_limit_mm(sc: Scenario) -> float:
     """Bound of the observation boxes (mm): ``OBS_LIMIT_MM``, or more for a scene whose
     organs lie far from the origin: the farthest rest node plus twice the grasper's
     workspace plus 100 mm (no node moves more than the grasper, whose offset stays
-    within ±``workspace_mm`` per axis; the margin covers breathing and noise)."""
+    within ±``workspace_mm`` per axis) and a margin for breathing and tracking noise
+    (100 mm, or more: the respiratory and cardiac amplitudes plus ten times the
+    largest tracking-noise σ)."""
     far = 0.0
     for o in (sc.proxy, sc.target):
         corners = np.array(o.origin_mm) + np.array(
             [[0.0, 0.0], [(o.cols - 1) * o.spacing_mm, (o.rows - 1) * o.spacing_mm]]
         )
         far = max(far, float(np.max(np.abs(corners))))
-    return max(OBS_LIMIT_MM, far + 2.0 * sc.grasper.workspace_mm + 100.0)
+    d = sc.disturbance
+    margin = (
+        d.respiration_amplitude_mm + d.cardiac_amplitude_mm + 10.0 * sc.features.noise_std_mm[1]
+    )
+    return max(OBS_LIMIT_MM, far + 2.0 * sc.grasper.workspace_mm + max(100.0, margin))
 
 
 EPS_DTR_MM = 1e-6
@@ -83,7 +89,11 @@ class IndirectManipulationEnv(gym.Env):
         scenario: a :class:`Scenario`, a packaged name or a TOML path.
         mode: "decoupled" (no adhesion), "coupled" or "blocked" (obstacle on
             the target's path to p_d).
-        seed: trial seed used until ``reset`` is given another.
+        seed: the trial of the first ``reset()`` given no seed (so an env built
+            without one is deterministic: seed 0; give copies in a vector env
+            distinct seeds, e.g. ``envs.reset(seed=s)``, which seeds copy i with
+            s + i). Later unseeded resets draw the next trial seed from the
+            env's RNG.
         reachable: False adds an unreachable shape offset to p_d.
         render_mode: None or "rgb_array".
     """
@@ -107,6 +117,8 @@ class IndirectManipulationEnv(gym.Env):
             raise ValueError(f"mode: expected one of {MODES}, got {mode!r}")
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode: expected None or 'rgb_array', got {render_mode!r}")
+        if not isinstance(reachable, (bool, np.bool_)):
+            raise ValueError(f"reachable: expected True or False, got {reachable!r}")
         self.mode = mode
         self.reachable = bool(reachable)
         self.render_mode = render_mode
@@ -114,6 +126,8 @@ class IndirectManipulationEnv(gym.Env):
         self.u_max_mm = float(sc.grasper.u_max_mm)
         self.workspace_mm = float(sc.grasper.workspace_mm)
         self.control_period_s = float(sc.simulation.control_period_s)
+        # a recorded video plays at the simulated speed: one frame per control cycle
+        self.metadata = {**type(self).metadata, "render_fps": 1.0 / self.control_period_s}
         n_g, n_p = len(sc.features.proxy_nodes), len(sc.features.target_nodes)
         lim = observation_limit_mm(sc)
         self.observation_space = spaces.Dict(
@@ -125,12 +139,14 @@ class IndirectManipulationEnv(gym.Env):
         self.action_space = spaces.Box(-self.u_max_mm, self.u_max_mm, (2,), np.float64)
         self._seed = require_int("seed", seed, 0)
         self._first_reset = True  # an unseeded first reset() runs the constructor's seed
-        self._start(self._seed)
+        self._start(self._seed, self.mode, self.reachable)
 
     # ---- trial lifecycle ---------------------------------------------------
-    def _start(self, seed: int) -> None:
-        self.setup: TrialSetup = sample_trial(self.scenario, self.mode, seed, self.reachable)
-        self.scene = Scene(self.setup)
+    def _start(self, seed: int, mode: str, reachable: bool) -> None:
+        setup = sample_trial(self.scenario, mode, seed, reachable)
+        scene = Scene(setup)
+        self.setup: TrialSetup = setup
+        self.scene = scene
         self._noise_rng = np.random.default_rng([int(seed), 7])
         self._g, self._p = self._true_features()
         self._dtr = 0.0
@@ -185,12 +201,11 @@ class IndirectManipulationEnv(gym.Env):
         if not isinstance(reachable, (bool, np.bool_)):
             raise ValueError(f"reachable: expected True or False, got {reachable!r}")
         super().reset(seed=seed)
-        self._first_reset = False
-        self.mode, self.reachable = mode, bool(reachable)
         if seed is None:
             seed = int(self.np_random.integers(2**31 - 1))
-        self._seed = int(seed)
-        self._start(self._seed)
+        self._start(int(seed), mode, bool(reachable))  # a failure keeps the running trial
+        self._first_reset = False
+        self.mode, self.reachable, self._seed = mode, bool(reachable), int(seed)
         info = self._info()
         info["trial"] = self.trial_summary()
         return self._observe(), info

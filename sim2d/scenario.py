@@ -252,6 +252,11 @@ class DesiredTargetConfig:
 
     def __post_init__(self) -> None:
         _check_range("desired.grasp_displacement_mm", self.grasp_displacement_mm, lo=0.0)
+        if self.grasp_displacement_mm[0] <= 0.0:
+            raise ValueError(
+                "desired.grasp_displacement_mm: expected a range of norms > 0 (mm; it sets "
+                f"the task direction), got {list(self.grasp_displacement_mm)}"
+            )
         _positive("desired.spread_deg", self.spread_deg, allow_zero=True)
         _check_range("desired.unreachable_offset_mm", self.unreachable_offset_mm, lo=0.0)
         _positive(
@@ -430,6 +435,13 @@ class Scenario:
 
     def __post_init__(self) -> None:
         _check_finite(self, "")
+        gap = _organ_gap_mm(self.proxy, self.target)
+        if gap < 2.0 * self.simulation.node_radius_mm:
+            raise ValueError(
+                f"target: its rest nodes come within {gap:g} mm of the proxy's (less than "
+                f"two node radii, {2.0 * self.simulation.node_radius_mm:g} mm): set "
+                "target.origin_mm (and proxy.origin_mm) so the organs do not overlap"
+            )
         for a, b in self.adhesion.pairs:
             self.proxy.check_node("adhesion.pairs", a)
             self.target.check_node("adhesion.pairs", b)
@@ -452,7 +464,18 @@ class Scenario:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> Scenario:
-        """Build from a nested dict; unknown fields or wrong types raise ``ValueError``."""
+        """Build from a nested dict; unknown fields, wrong types or a missing
+        :data:`REQUIRED_TABLES` table raise ``ValueError``."""
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = [k for k in data if k not in known]
+        if unknown:
+            raise ValueError(f"unknown scenario field {unknown[0]!r}")
+        missing = [t for t in REQUIRED_TABLES if t not in data]
+        if missing:
+            raise ValueError(
+                f"scenario: missing table(s) {', '.join(f'[{t}]' for t in missing)} "
+                "(the organs and the tracked features have no meaningful defaults)"
+            )
         return _from_plain(cls, data, "")
 
     @classmethod
@@ -486,6 +509,26 @@ def _to_plain(obj: Any) -> Any:
     if isinstance(obj, tuple | list):
         return [_to_plain(v) for v in obj]
     return obj
+
+
+REQUIRED_TABLES = ("proxy", "target", "features")
+"""Tables a scenario file must have: without them the default organs lie on top of
+each other at the origin and one feature point per organ is tracked."""
+
+
+def _organ_gap_mm(a: OrganConfig, b: OrganConfig) -> float:
+    """Least distance between the rest nodes of two organs (mm)."""
+
+    import numpy as np
+    from scipy.spatial import cKDTree
+
+    def nodes(o: OrganConfig) -> Any:
+        c, r = np.meshgrid(np.arange(o.cols), np.arange(o.rows))
+        grid = np.stack([c.ravel(), r.ravel()], axis=1) * o.spacing_mm
+        return np.asarray(o.origin_mm, dtype=np.float64) + grid
+
+    dist, _ = cKDTree(nodes(a)).query(nodes(b))
+    return float(np.min(dist))
 
 
 def _coerce(tp: Any, value: Any, name: str) -> Any:

@@ -212,8 +212,11 @@ class Scene:
         if not released:  # this cycle's contacts were with the obstacle just removed
             for b in self.bodies[self.setup.n_proxy :]:
                 for arb in _arbiters(b):
-                    force += abs(arb.total_impulse) / dt
-        self._contact_force = force
+                    force += abs(arb.total_impulse)
+        # the springs are constraints too: their impulse is applied before Chipmunk
+        # scales velocities by damping^dt, so a settled contact carries a damped share
+        # of the spring load; dividing by that factor reads the load itself
+        self._contact_force = force / (dt * self.space.damping**dt)
         if self.time_s >= ev.adhesion_failure_time_s - 1e-9:
             self.break_adhesion(np.arange(len(self.adhesion_springs)))
         ext = self.adhesion_extension()
@@ -226,9 +229,12 @@ class Scene:
             self._add_obstacle(self._obstacle_ahead())
 
     def _obstacle_ahead(self) -> NDArray[np.float64]:
-        """The trial's obstacle, moved by the contact node's displacement so far."""
+        """The trial's obstacle, moved by the contact node's displacement so far (a
+        ``fixed_segment_mm`` stays where it was given), then on along the task
+        direction while it would appear inside tissue."""
         c = self.setup.contact_node
-        shift = np.tile(self._positions[c] - self.setup.rest[c], 2)
+        fixed = len(self.setup.scenario.obstacle.fixed_segment_mm) == 4
+        shift = 0.0 if fixed else np.tile(self._positions[c] - self.setup.rest[c], 2)
         seg = self.setup.obstacle + shift
         tgt = self._positions[self.setup.n_proxy :]
         clear = (

@@ -91,7 +91,14 @@ def static_displacement(
     free = np.setdiff1d(np.arange(n), fixed)
     d = np.zeros((n, 2))
     d[fixed] = fixed_disp
-    d[free] = solve(L[np.ix_(free, free)], -L[np.ix_(free, fixed)] @ d[fixed], assume_a="pos")
+    try:
+        d[free] = solve(L[np.ix_(free, free)], -L[np.ix_(free, fixed)] @ d[fixed], assume_a="pos")
+    except np.linalg.LinAlgError:
+        raise ValueError(
+            "scenario: an organ is not held in place (no anchor springs, adhesion or "
+            "grasp reaches some of its nodes): give it anchor_stiffness or "
+            "border_anchor_stiffness > 0"
+        ) from None
     return d
 
 

@@ -234,12 +234,12 @@ def sample_trial(scenario: Scenario, mode: str, seed: int, reachable: bool = Tru
     if mode == "blocked" or (mode == "coupled" and math.isfinite(sc.events.obstacle_appear_time_s)):
         obstacle = place_obstacle(sc, rest, unit, npx, contact, d, gap_u, angle_u)
         t_obst = 0.0 if mode == "blocked" else sc.events.obstacle_appear_time_s
-    if len(sc.obstacle.fixed_segment_mm) == 4 and mode != "decoupled":
+    if len(sc.obstacle.fixed_segment_mm) == 4 and obstacle is not None:
+        # blocked, or coupled with an appear event: the given segment, not a placed one
         obstacle = np.asarray(sc.obstacle.fixed_segment_mm, dtype=np.float64)
         clear = point_segment_distance(rest[npx:], obstacle)
         if clear.min() <= sc.simulation.node_radius_mm + sc.obstacle.radius_mm:
             raise ValueError("obstacle.fixed_segment_mm: the obstacle overlaps the target at rest")
-        t_obst = 0.0 if mode == "blocked" else t_obst
 
     return TrialSetup(
         scenario=sc,

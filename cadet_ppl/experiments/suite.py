@@ -38,9 +38,11 @@ from cadet_ppl.experiments.trial import (
 )
 
 CURVE_COLUMNS = ("t", "entropy", "error", "dtr", "kind", "engaged")
-TRIAL_SCHEMA = 3
+TRIAL_SCHEMA = 4
 """Version of a trial file's contents; a file of another version is rerun (2 added
-``approach_dtr`` and the ``task_dtr`` curve, 3 the ``run`` record)."""
+``approach_dtr`` and the ``task_dtr`` curve, 3 the ``run`` record, 4 sim2d's
+``contact_force`` as the full spring load: before, a damped share of it, 17–35 %
+low depending on the trial's drag)."""
 
 
 def run_record(spec: TrialSpec) -> dict[str, Any]:

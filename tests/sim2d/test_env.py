@@ -239,3 +239,55 @@ def test_the_observation_space_holds_a_scene_far_from_the_origin() -> None:
     env = IndirectManipulationEnv(sc)
     assert env.observation_space.contains(env.reset(seed=0)[0])
     assert make_env("pancreas").observation_space["proxy"].high.max() == 1000.0  # unchanged
+
+
+def test_constructor_reachable_must_be_a_bool_and_a_failed_reset_changes_nothing() -> None:
+    """reachable="false" ran a reachable task (bool() of a string); a reset that
+    raised left its mode behind, so every later plain reset raised too."""
+    with pytest.raises(ValueError, match="reachable: expected True or False"):
+        IndirectManipulationEnv("pancreas", reachable="false")
+    env = make_env("pancreas", mode="decoupled", seed=3, adhesion__pairs=[])
+    before = env.trial_summary()
+    with pytest.raises(ValueError):
+        env.reset(seed=1, options={"mode": "blocked"})
+    assert env.mode == "decoupled" and env.trial_summary() == before
+    env.reset()  # still the decoupled scene
+
+
+def test_render_fps_follows_the_control_period_and_the_bound_covers_the_noise() -> None:
+    env = make_env("pancreas", simulation__control_period_s=0.05)
+    assert env.metadata["render_fps"] == 20.0
+    assert IndirectManipulationEnv.metadata["render_fps"] == 10  # the class's own: unchanged
+    noisy = IndirectManipulationEnv(
+        sim2d.load_scenario("pancreas").with_overrides({"features.noise_std_mm": [300.0, 300.0]})
+    )
+    for seed in range(5):
+        assert noisy.observation_space.contains(noisy.reset(seed=seed)[0])
+
+
+@pytest.mark.parametrize("drag_ratio", [1.5, 3.0])
+def test_contact_force_is_the_spring_load_the_obstacle_carries(drag_ratio) -> None:
+    """The reading was the damped share of the load, exp(-γ dt) of it (0.81 at the
+    default drag, 0.66 at twice it), so it depended on a numerical setting."""
+    env = make_env(
+        "pancreas",
+        mode="blocked",
+        seed=0,
+        noise_std_mm=0.0,
+        disturbance__respiration_amplitude_mm=0.0,
+        disturbance__cardiac_amplitude_mm=0.0,
+        simulation__drag_ratio=drag_ratio,
+    )
+    d = env.setup.desired_grasp_offset_mm
+    for _ in range(8):
+        env.step(5.0 * d / np.linalg.norm(d))
+    for _ in range(15):
+        _, _, _, _, info = env.step(np.zeros(2))
+    assert info["engaged"]
+    from sim2d.softbody import stiffness_matrix
+
+    st = env.setup
+    k = np.r_[st.edge_k, np.full(len(st.adhesion), st.adhesion_k)]
+    L = stiffness_matrix(st.n_nodes, np.vstack([st.edges, st.adhesion]), k, st.anchor_k)
+    load = -(L @ (env.scene.positions - st.rest))[st.n_proxy :].sum(axis=0)
+    assert info["contact_force"] == pytest.approx(float(np.linalg.norm(load)), rel=1e-3)

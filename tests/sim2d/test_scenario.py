@@ -164,3 +164,53 @@ def test_a_non_finite_organ_value_is_called_non_finite() -> None:
     for v in (math.inf, math.nan):
         with pytest.raises(ValueError, match=r"^target\.stiffness: expected finite numbers"):
             sc.with_overrides({"target.stiffness": v})
+
+
+def test_a_scenario_file_must_give_the_organs_and_features() -> None:
+    """A file without [target] loaded, with a default target on top of the proxy."""
+    full = load_scenario("pancreas").to_dict()
+    for table in ("proxy", "target", "features"):
+        data = {k: v for k, v in full.items() if k != table}
+        with pytest.raises(ValueError, match=rf"missing table\(s\) \[{table}\]"):
+            Scenario.from_dict(data)
+    with pytest.raises(ValueError, match="target: its rest nodes come within 0 mm"):
+        load_scenario("pancreas").with_overrides(
+            {"target.origin_mm": list(full["proxy"]["origin_mm"])}
+        )
+
+
+def test_task_direction_needs_a_grasp_displacement() -> None:
+    with pytest.raises(
+        ValueError, match="desired.grasp_displacement_mm: expected a range of norms > 0"
+    ):
+        load_scenario("pancreas").with_overrides({"desired.grasp_displacement_mm": [0.0, 0.0]})
+
+
+def test_an_organ_held_by_nothing_is_named() -> None:
+    """A free-floating target (no anchors, no adhesion) raised a raw LinAlgError."""
+    with pytest.raises(ValueError, match="an organ is not held in place"):
+        make_env(
+            "pancreas",
+            mode="decoupled",
+            target__anchor_stiffness=0.0,
+            target__border_anchor_stiffness=0.0,
+            adhesion__pairs=[],
+        )
+
+
+def test_a_fixed_obstacle_stays_where_it_was_given() -> None:
+    """With an appear event the given segment was shifted by the contact node's
+    displacement, and in a coupled trial without one the summary listed an obstacle
+    that never appeared."""
+    import numpy as np
+
+    seg = (75.0, -30.0, 75.0, 5.0)
+    env = make_env("pancreas", mode="coupled", obstacle__fixed_segment_mm=seg)
+    assert env.trial_summary()["obstacle"] is None
+    env = make_env(
+        "pancreas", mode="coupled", obstacle__fixed_segment_mm=seg, obstacle_appear_time_s=0.3
+    )
+    for _ in range(8):
+        env.step(np.array([4.0, 0.0]))
+    np.testing.assert_array_equal(env.scene.obstacles[0], seg)
+    assert env.trial_summary()["obstacle"] == list(seg)
