@@ -68,6 +68,39 @@ this the dense stiffness matrices of :mod:`sim2d.trial` would not fit in memory.
 MAX_SOLVER_ITERATIONS = 1000
 """Largest ``simulation.iterations`` (pymunk's contact solver; the scenes use 6)."""
 
+_TABLES = {
+    "AdhesionConfig": "adhesion",
+    "GrasperConfig": "grasper",
+    "FeatureConfig": "features",
+    "ObstacleConfig": "obstacle",
+    "DesiredTargetConfig": "desired",
+    "DisturbanceConfig": "disturbance",
+    "RelaxationConfig": "relaxation",
+    "RandomizationConfig": "randomization",
+    "EventConfig": "events",
+    "SimulationConfig": "simulation",
+}
+
+
+def _check_types(obj: Any) -> None:
+    """ValueError naming the first field of ``obj`` whose value is not of its annotated
+    type (as a TOML file is checked): a scenario built in Python, e.g. with
+    ``dataclasses.replace``, passes the same checks as one read from a file."""
+    cls = type(obj)
+    if cls.__name__ == "OrganConfig":
+        prefix = (_ORGAN_TABLE.get() or obj.name) + "."
+    else:
+        prefix = _TABLES[cls.__name__] + "." if cls.__name__ in _TABLES else ""
+    hints = typing.get_type_hints(cls)
+    for f in dataclasses.fields(obj):
+        tp, value = hints[f.name], getattr(obj, f.name)
+        if dataclasses.is_dataclass(tp):
+            if not isinstance(value, tp):
+                raise ValueError(f"{f.name}: expected a {tp.__name__}, got {value!r}")
+        else:
+            _coerce(tp, value, prefix + f.name)
+
+
 
 def _positive(name: str, value: float, allow_zero: bool = False) -> None:
     if not math.isfinite(value) or value < 0 or (value == 0 and not allow_zero):
@@ -103,6 +136,7 @@ class OrganConfig:
     target settles faster after it is stopped by the obstacle."""
 
     def __post_init__(self) -> None:
+        _check_types(self)
         table = _ORGAN_TABLE.get() or self.name
         _check_finite(self, table + ".")  # "expected finite numbers" before "must be > 0"
         self.check(table)
@@ -153,6 +187,7 @@ class AdhesionConfig:
     displaced from their rest offset by more than this (mm)."""
 
     def __post_init__(self) -> None:
+        _check_types(self)
         _positive("adhesion.stiffness", self.stiffness)
         _positive("adhesion.break_extension_mm", self.break_extension_mm)
 
@@ -172,6 +207,7 @@ class GrasperConfig:
     ramp); the grasper then holds so the tissue settles before the measurement."""
 
     def __post_init__(self) -> None:
+        _check_types(self)
         if not self.candidates or any(len(g) == 0 for g in self.candidates):
             raise ValueError("grasper.candidates: need at least one non-empty node group")
         _positive("grasper.u_max_mm", self.u_max_mm)
@@ -192,6 +228,7 @@ class FeatureConfig:
     """Range of the Gaussian tracking-noise standard deviation per coordinate (mm)."""
 
     def __post_init__(self) -> None:
+        _check_types(self)
         if not self.proxy_nodes:
             raise ValueError("features.proxy_nodes: need at least one node")
         if not self.target_nodes:
@@ -221,6 +258,7 @@ class ObstacleConfig:
     """Optional explicit segment ``[x0, y0, x1, y1]`` replacing the placement above."""
 
     def __post_init__(self) -> None:
+        _check_types(self)
         _check_range("obstacle.gap_mm", self.gap_mm, lo=0.0)
         _check_range("obstacle.angle_deg", self.angle_deg, -80.0, 80.0)
         _positive("obstacle.length_mm", self.length_mm)
@@ -251,6 +289,7 @@ class DesiredTargetConfig:
     paper's ε_p = 5 mm, so an unreachable p_d cannot count as a success."""
 
     def __post_init__(self) -> None:
+        _check_types(self)
         _check_range("desired.grasp_displacement_mm", self.grasp_displacement_mm, lo=0.0)
         if self.grasp_displacement_mm[0] <= 0.0:
             raise ValueError(
@@ -286,6 +325,7 @@ class DisturbanceConfig:
     """Direction of the displacement (deg from +x)."""
 
     def __post_init__(self) -> None:
+        _check_types(self)
         _positive("disturbance.respiration_amplitude_mm", self.respiration_amplitude_mm, True)
         _positive("disturbance.cardiac_amplitude_mm", self.cardiac_amplitude_mm, True)
         _positive("disturbance.respiration_period_s", self.respiration_period_s)
@@ -310,6 +350,7 @@ class RelaxationConfig:
     """Relaxation time constant τ (s)."""
 
     def __post_init__(self) -> None:
+        _check_types(self)
         if not (0.0 <= self.fraction < 1.0):
             raise ValueError(f"relaxation.fraction: must be in [0, 1), got {self.fraction}")
         _positive("relaxation.time_s", self.time_s)
@@ -328,6 +369,7 @@ class RandomizationConfig:
     """Factor on the target's spring and anchor stiffness."""
 
     def __post_init__(self) -> None:
+        _check_types(self)
         _check_range("randomization.adhesion_density", self.adhesion_density, 0.0, 1.0)
         _check_range(
             "randomization.adhesion_stiffness_scale", self.adhesion_stiffness_scale, lo=1e-9
@@ -350,6 +392,7 @@ class EventConfig:
     appear later than this never appears."""
 
     def __post_init__(self) -> None:
+        _check_types(self)
         for name in (
             "adhesion_failure_time_s",
             "obstacle_appear_time_s",
@@ -385,6 +428,7 @@ class SimulationConfig:
     ``collision_bias = exp(-rate)``); fast, so a contact does not creep."""
 
     def __post_init__(self) -> None:
+        _check_types(self)
         _positive("simulation.control_period_s", self.control_period_s)
         _positive("simulation.node_mass", self.node_mass)
         _positive("simulation.node_radius_mm", self.node_radius_mm)
@@ -434,6 +478,7 @@ class Scenario:
     """Time stepping."""
 
     def __post_init__(self) -> None:
+        _check_types(self)
         _check_finite(self, "")
         gap = _organ_gap_mm(self.proxy, self.target)
         if gap < 2.0 * self.simulation.node_radius_mm:

@@ -214,3 +214,15 @@ def test_a_fixed_obstacle_stays_where_it_was_given() -> None:
         env.step(np.array([4.0, 0.0]))
     np.testing.assert_array_equal(env.scene.obstacles[0], seg)
     assert env.trial_summary()["obstacle"] == list(seg)
+
+
+def test_a_scenario_built_in_python_is_type_checked_like_a_file() -> None:
+    """dataclasses.replace(..., mass_scaling="no") was accepted (and mass scaling
+    stayed on); cols=5.5 raised a TypeError naming nothing."""
+    sc = load_scenario("pancreas")
+    with pytest.raises(ValueError, match="simulation.mass_scaling: expected true/false"):
+        dataclasses.replace(sc.simulation, mass_scaling="no")
+    with pytest.raises(ValueError, match="pancreas.cols: expected an integer"):  # its name
+        dataclasses.replace(sc.target, cols=5.5)
+    with pytest.raises(ValueError, match="grasper: expected a GrasperConfig"):
+        dataclasses.replace(sc, grasper={"u_max_mm": 5.0})
