@@ -67,10 +67,14 @@ def check_json_path(path: str | Path | None) -> None:
         check_out_path("--json", path, directory=False)
 
 
+MAX_SAMPLES = 1_000_000
+"""Largest ``--samples`` (timings are held in memory: 1e14 ran out of it)."""
+
+
 def check_samples(samples: int, lo: int = 1) -> None:
-    """``ValueError`` naming ``--samples`` unless it is an integer >= ``lo``."""
-    if samples < lo:
-        raise ValueError(f"--samples={samples}: expected an integer >= {lo}")
+    """``ValueError`` naming ``--samples`` unless it is an integer in [``lo``, MAX_SAMPLES]."""
+    if not lo <= samples <= MAX_SAMPLES:
+        raise ValueError(f"--samples={samples}: expected an integer in [{lo}, {MAX_SAMPLES}]")
 
 
 def check_args(samples: int, json_path: str | Path | None, lo: int = 1) -> None:

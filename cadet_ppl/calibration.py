@@ -594,8 +594,14 @@ def main(argv: list[str] | None = None) -> int:
         raise ValueError(f"--steps={args.steps}: expected an integer >= 1")
     if not (math.isfinite(args.lr) and 0.0 < args.lr <= 1.0):
         raise ValueError(f"--lr={args.lr}: expected a number in (0, 1]")
-    if args.seed < 0:
-        raise ValueError(f"--seed={args.seed}: expected an integer >= 0")
+    if not 0 <= args.seed <= MAX_SEED:
+        raise ValueError(f"--seed={args.seed}: expected an integer in [0, {MAX_SEED}]")
+    seen = [os.path.realpath(t) for t in args.trials]
+    if len(set(seen)) != len(seen):
+        twice = next(t for t, r in zip(args.trials, seen) if seen.count(r) > 1)
+        raise ValueError(
+            f"trial directory {twice!r} given twice: it would count its responses twice"
+        )
     if args.out is not None:
         from cadet_ppl.experiments.report import check_out_path
 

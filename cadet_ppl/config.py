@@ -40,6 +40,10 @@ def require_int(name: str, value: Any, lo: int) -> int:
     return int(value)
 
 
+MAX_HORIZON = 200
+"""Largest MPC horizon T (cycles; the paper's is 10): the QP has T·m variables and
+CasADi builds it densely, so 1e11 exhausted memory at the first MPC cycle."""
+
 MAX_GP_OUTPUTSCALE = 1e12
 """Largest ``gp_outputscale`` ((mm/mm)²): the GP's kernel matrix overflows far above it
 (:class:`cadet_ppl.jacobian_gp.GPHyperparameters` and ``CadetConfig`` both check it)."""
@@ -457,6 +461,8 @@ def _check_config(c: CadetConfig) -> None:
         v = getattr(c, name)
         if not isinstance(v, int) or isinstance(v, bool) or v < 1:
             raise bad(name, "an integer >= 1")
+    if c.horizon > MAX_HORIZON:
+        raise bad("horizon", f"an integer in [1, {MAX_HORIZON}] (the QP grows with its square)")
     if c.recheck_cycles < 0:  # its type: _check_types
         raise bad("recheck_cycles", "an integer >= 0 (0: off)")
     if c.mislabel_first_gate_updates < 0:
@@ -538,21 +544,31 @@ def config_from_mapping(data: dict[str, Any], *, source: str = "config") -> Cade
 def read_toml(path: str | Path) -> dict[str, Any]:
     """The parsed TOML file; ValueError naming the file when unreadable or malformed."""
     path = Path(path)
+    if str(path) in ("", "."):
+        raise ValueError(f"config path {str(path)!r}: expected a TOML file")
     try:
-        return tomllib.loads(path.read_text())
+        return tomllib.loads(path.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as exc:
         raise ValueError(f"{path}: malformed TOML: {exc}") from exc
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"{path}: not UTF-8 text (TOML is UTF-8): {exc}") from exc
     except OSError as exc:
         raise ValueError(f"{path}: cannot read: {exc}") from exc
 
 
 def load_config(path: str | Path, base: CadetConfig | None = None) -> CadetConfig:
     """Load a TOML file (``[controller]`` table, or top level) over ``base``."""
-    path = Path(path)
     data = read_toml(path)
+    path = Path(path)
     table = data.get("controller", data)
     if not isinstance(table, dict):
         raise ValueError(f"{path}: [controller] must be a table")
+    others = sorted(k for k in data if k != "controller") if "controller" in data else []
+    if others:
+        raise ValueError(
+            f"{path}: keys outside [controller] {others}: a controller file holds the "
+            "[controller] table only, or its fields at the top level without one"
+        )
     merged = dataclasses.asdict(base or CadetConfig())
     merged.update(table)
     return config_from_mapping(merged, source=str(path))

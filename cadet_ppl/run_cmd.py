@@ -104,6 +104,18 @@ def check_args(args: argparse.Namespace) -> None:
     check_int("--seed", args.seed, 0)
     check_int("--max-cycles", args.max_cycles, 1)
     linger = getattr(args, "linger", None)
+    if not getattr(args, "view", True):
+        given = [
+            flag
+            for flag, value, default in (
+                ("--linger", linger, None),
+                ("--host", getattr(args, "host", "127.0.0.1"), "127.0.0.1"),
+                ("--port", getattr(args, "port", 8080), 8080),
+            )
+            if value != default
+        ]
+        if given:
+            raise ValueError(f"{given[0]}: a viewer setting, given without --view")
     if linger is not None and not linger >= 0:  # NaN too
         raise ValueError(
             f"--linger={linger}: expected seconds >= 0 (or leave it out: until Ctrl-C)"
@@ -114,12 +126,21 @@ def check_args(args: argparse.Namespace) -> None:
             f"--adhesion-density={density}: expected a fraction in (0, 1] (a scene "
             "without adhesion is --mode decoupled)"
         )
-    if args.out:
-        check_out_path("--out", args.out)
+    if args.out is not None:
+        out = check_out_path("--out", args.out)
+        taken = [n for n in TRIAL_FILES if (out / n).exists() and not (out / n).is_file()]
+        if taken:
+            raise ValueError(f"--out {str(out)!r}: holds a non-file named {taken[0]!r}")
+    if getattr(args, "config", None) is not None and not str(args.config):
+        raise ValueError("--config: expected a TOML file path, got an empty string")
+
+
+TRIAL_FILES = ("cycles.npz", "scene.json", "summary.json")
+"""What ``cadet run --out DIR`` writes into DIR."""
 
 
 def make_config(args: argparse.Namespace) -> CadetConfig:
-    cfg = load_config(args.config) if args.config else CadetConfig()
+    cfg = load_config(args.config) if args.config is not None else CadetConfig()
     changes: dict[str, Any] = {}
     if args.policy:
         changes["policy"] = args.policy
@@ -346,25 +367,31 @@ def _finish(
     events: dict[str, float],
 ) -> int:
     print_summary(summary, events)
-    if args.out:
-        write_trial_dir(Path(args.out), summary, rec, plant)
-        names = sorted(p.name for p in Path(args.out).iterdir() if p.is_file())
+    if args.out is not None:
+        names = write_trial_dir(Path(args.out), summary, rec, plant)
         print(f"wrote {', '.join(names)} into {args.out}")
     return 0
 
 
-def write_trial_dir(out: Path, summary: dict[str, Any], rec: Any, plant: Any) -> None:
-    """Write a trial directory atomically: build in a temp dir, then move into place."""
+def write_trial_dir(out: Path, summary: dict[str, Any], rec: Any, plant: Any) -> list[str]:
+    """Write a trial directory: build it in a temporary folder beside ``out``, then
+    move each file into place (the names it wrote, sorted). A file name taken in
+    ``out`` by anything but a file is refused before anything moves."""
     import numpy as np
 
     out.parent.mkdir(parents=True, exist_ok=True)
     scene = plant.scene_snapshot() if hasattr(plant, "scene_snapshot") else None
     extra = {"p_desired": np.asarray(plant.desired_target, float)}
-    with tempfile.TemporaryDirectory(dir=out.parent, prefix=f".{out.name}.") as tmp:
+    with tempfile.TemporaryDirectory(dir=out.parent, prefix=f".{out.name[:32]}.") as tmp:
         rec.write(tmp, summary, scene=scene, extra_arrays=extra)
+        files = sorted(Path(tmp).iterdir())
+        taken = [f.name for f in files if (out / f.name).exists() and not (out / f.name).is_file()]
+        if taken:
+            raise ValueError(f"--out {str(out)!r}: holds a non-file named {taken[0]!r}")
         out.mkdir(exist_ok=True)
-        for f in Path(tmp).iterdir():
+        for f in files:
             f.replace(out / f.name)
+    return [f.name for f in files]
 
 
 def print_summary(s: dict[str, Any], events: dict[str, float] | None = None) -> None:

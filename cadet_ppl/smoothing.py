@@ -316,8 +316,8 @@ def main(argv: list[str] | None = None) -> int:
 
     torch.set_num_threads(1)
     args = build_parser().parse_args(sys.argv[1:] if argv is None else argv)
-    if args.noise_mm is not None and not (math.isfinite(args.noise_mm) and args.noise_mm > 0):
-        raise ValueError(f"--noise-mm={args.noise_mm}: expected a finite number > 0 (mm)")
+    if args.noise_mm is not None and not (1e-6 <= args.noise_mm <= 1e3):  # NaN too
+        raise ValueError(f"--noise-mm={args.noise_mm}: expected a noise scale in [1e-6, 1e3] mm")
     if args.out is not None:
         from cadet_ppl.experiments.report import check_out_path
 

@@ -154,7 +154,7 @@ def write_bundle(
     out = Path(out)
     check_bundle_folder(out, force)
     out.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(dir=out.parent, prefix=f".{out.name}.") as tmp:
+    with tempfile.TemporaryDirectory(dir=out.parent, prefix=f".{out.name[:32]}.") as tmp:
         build = Path(tmp) / "bundle"
         build.mkdir()
         src, _ = generate_c(build_function(n_p, m, horizon, n_g), build)

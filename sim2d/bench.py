@@ -127,9 +127,10 @@ def main(argv: list[str]) -> int:
     args = ap.parse_args(argv)
     check_args(args.samples, args.json)
     modes = args.modes.split(",")
-    if any(m not in MODES for m in modes):
+    if any(m not in MODES for m in modes) or len(set(modes)) != len(modes):
         raise ValueError(
-            f"--modes {args.modes!r}: expected a comma-separated list of {', '.join(MODES)}"
+            f"--modes {args.modes!r}: expected a comma-separated list of distinct modes "
+            f"from {', '.join(MODES)}"
         )
     load_scenario(args.scenario)  # a bad scene is refused before any timing
     os.environ.setdefault("OMP_NUM_THREADS", "1")

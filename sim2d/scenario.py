@@ -101,7 +101,6 @@ def _check_types(obj: Any) -> None:
             _coerce(tp, value, prefix + f.name)
 
 
-
 def _positive(name: str, value: float, allow_zero: bool = False) -> None:
     if not math.isfinite(value) or value < 0 or (value == 0 and not allow_zero):
         raise ValueError(f"{name}: must be {'>= 0' if allow_zero else '> 0'}, got {value}")
@@ -644,4 +643,10 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         raise ValueError(
             f"unknown scenario {s!r} (known: {', '.join(scenario_names())}, or a .toml path)"
         )
-    return Scenario.from_toml(path.read_text())
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"{path}: not UTF-8 text (TOML is UTF-8): {exc}") from exc
+    except OSError as exc:
+        raise ValueError(f"{path}: cannot read: {exc}") from exc
+    return Scenario.from_toml(text)

@@ -41,6 +41,15 @@ def test_help_does_not_import_torch():
         (["dvrk", "run", "--config", "nope.toml", "--print-every", "-1"], "--print-every"),
         (["bench", "mpc", "--samples", "0"], "--samples"),
         (["bench", "mpc", "--quick", "--samples", "-2"], "--samples"),
+        (["bench", "sim", "--samples", "100000000000000"], "--samples=100000000000000"),
+        (["bench", "sim", "--samples", "1", "--modes", "coupled,coupled"], "distinct modes"),
+        (["run", "--config", ""], "--config: expected a TOML file path"),
+        (["eval", "manipulation", "--trials", "1", "--config", ""], "--config: expected"),
+        (["run", "--linger", "5"], "--linger: a viewer setting, given without --view"),
+        (["run", "--port", "9000"], "--port: a viewer setting"),
+        (["dvrk", "fake", "--rate-hz", "1e-300"], "--rate-hz=1e-300"),
+        (["dvrk", "fake", "--arm", ""], "--arm"),
+        (["eval", "all", "--skip", "modes", "manipulation", "baselines", "robustness"], "--skip"),
     ],
 )
 def test_bad_values_exit_2_naming_the_flag(tmp_path, capsys, argv, needle):
@@ -122,6 +131,8 @@ def test_failed_json_write_leaves_no_tmp(tmp_path):
         (["view", "{d}", "--duration", "nan"], "--duration"),
         (["run", "--view", "--port", "-5"], "--port"),
         (["run", "--view", "--port", "70000"], "--port"),
+        (["dvrk", "fake", "--send-to", "nohost.invalid:5000"], "--send-to"),
+        (["dvrk", "fake", "--listen-host", "999.9.9.9"], "--listen-host"),
     ],
 )
 def test_view_flags_are_checked_when_parsed(tmp_path, capsys, argv, needle):
@@ -161,6 +172,11 @@ def test_dvrk_config_type_errors_exit_2(tmp_path, capsys):
         assert main(["dvrk", "run", "--config", str(cfg)]) == 2
         err = capsys.readouterr().err
         assert field in err and f"[{line[1:].split(']')[0]}]" in err
+    cfg.write_text("control_period_s = 1e300\n")  # overflowed the deadline arithmetic mid-run
+    assert main(["dvrk", "run", "--config", str(cfg)]) == 2
+    assert "DvrkConfig.control_period_s=1e+300: expected seconds in (0, 10]" in (
+        capsys.readouterr().err
+    )
 
 
 def test_run_refuses_a_scenario_file_with_nan(tmp_path, capsys):
@@ -248,3 +264,41 @@ def test_an_os_error_from_a_command_is_one_line_exit_2(capsys, monkeypatch):
     err = capsys.readouterr().err
     assert err.startswith("cadet fakecmd: error: cannot use '/tmp/x")
     assert "File name too long" in err and len(err.strip().splitlines()) == 1
+
+
+def test_run_out_is_refused_before_the_trial_and_lists_only_what_it_wrote(tmp_path, capsys):
+    """A folder named summary.json inside --out: scene.json had been moved in before
+    the error, which named a vanished temporary folder; and 'wrote' listed a user's
+    notes.txt as written."""
+    out = tmp_path / "t"
+    (out / "summary.json").mkdir(parents=True)
+    assert main(["run", "--max-cycles", "1", "--quiet", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "--out" in err and "summary.json" in err
+    assert [p.name for p in out.iterdir()] == ["summary.json"]
+    foreign = tmp_path / "f"
+    foreign.mkdir()
+    (foreign / "notes.txt").write_text("mine")
+    assert main(["run", "--max-cycles", "1", "--quiet", "--out", str(foreign)]) == 0
+    wrote = [line for line in capsys.readouterr().out.splitlines() if line.startswith("wrote")]
+    assert wrote == [f"wrote cycles.npz, scene.json, summary.json into {foreign}"]
+    long = tmp_path / ("b" * 250)
+    assert main(["run", "--max-cycles", "1", "--quiet", "--out", str(long)]) == 0
+    assert (long / "summary.json").is_file()
+
+
+def test_config_files_outside_controller_and_not_utf8_are_named(tmp_path, capsys):
+    mixed = tmp_path / "mixed.toml"
+    mixed.write_text("lambda_b = 0.2\n[controller]\nhorizon = 5\n")
+    assert main(["run", "--max-cycles", "1", "--quiet", "--config", str(mixed)]) == 2
+    assert "keys outside [controller] ['lambda_b']" in capsys.readouterr().err
+    binary = tmp_path / "b.toml"
+    binary.write_bytes(b"\xff\xfe")
+    assert main(["run", "--max-cycles", "1", "--quiet", "--config", str(binary)]) == 2
+    assert "b.toml: not UTF-8 text" in capsys.readouterr().err
+    assert main(["run", "--max-cycles", "1", "--quiet", "--scenario", str(binary)]) == 2
+    assert "b.toml: not UTF-8 text" in capsys.readouterr().err
+    huge = tmp_path / "h.toml"
+    huge.write_text("[controller]\nhorizon = 100000000000\n")
+    assert main(["run", "--max-cycles", "1", "--quiet", "--config", str(huge)]) == 2
+    assert "CadetConfig.horizon" in capsys.readouterr().err

@@ -15,6 +15,7 @@ on, and runs until interrupted (or ``--duration`` seconds).
 from __future__ import annotations
 
 import argparse
+import ipaddress
 import math
 import re
 import sys
@@ -25,14 +26,29 @@ from typing import Any
 import numpy as np
 
 from cadet_ppl.config import read_toml
-from cadet_ppl.dvrk.config import DvrkConfig, dvrk_config_from_mapping
+from cadet_ppl.dvrk.config import (
+    MAX_RATE_HZ,
+    MIN_RATE_HZ,
+    DvrkConfig,
+    dvrk_config_from_mapping,
+)
+
+
+def _ipv4(text: str) -> str:
+    try:
+        ipaddress.IPv4Address(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected an IPv4 address such as 127.0.0.1, got {text!r}"
+        ) from None
+    return text
 
 
 def _host_port(text: str) -> tuple[str, int]:
     host, sep, port = text.rpartition(":")
     if not sep or not host or not port.isdigit() or not 0 < int(port) <= 65535:
-        raise argparse.ArgumentTypeError(f"expected HOST:PORT, got {text!r}")
-    return host, int(port)
+        raise argparse.ArgumentTypeError(f"expected IPV4:PORT, got {text!r}")
+    return _ipv4(host), int(port)
 
 
 def fake_main(argv: list[str]) -> int:
@@ -46,7 +62,7 @@ def fake_main(argv: list[str]) -> int:
         default=("127.0.0.1", 48051),
         help="client address the streamer sends to (its ip/port; default %(default)s)",
     )
-    ap.add_argument("--listen-host", default="127.0.0.1")
+    ap.add_argument("--listen-host", type=_ipv4, default="127.0.0.1")
     ap.add_argument("--listen-port", type=int, default=0, help="UDP port to listen on (0: any)")
     ap.add_argument("--arm", default="PSM1")
     ap.add_argument("--rate-hz", type=float, default=100.0)
@@ -63,9 +79,14 @@ def fake_main(argv: list[str]) -> int:
     check_int("--seed", args.seed, 0)
     if not 0 <= args.listen_port <= 65535:
         raise ValueError(f"--listen-port={args.listen_port}: expected a port in [0, 65535]")
-    for flag, v in (("--rate-hz", args.rate_hz), ("--lag-s", args.lag_s)):
-        if not (math.isfinite(v) and v > 0):
-            raise ValueError(f"{flag}={v!r}: expected a finite number > 0")
+    if not args.arm:
+        raise ValueError("--arm: expected an arm name such as PSM1, got an empty string")
+    if not MIN_RATE_HZ <= args.rate_hz <= MAX_RATE_HZ:  # NaN too
+        raise ValueError(
+            f"--rate-hz={args.rate_hz!r}: expected a rate in [{MIN_RATE_HZ:g}, {MAX_RATE_HZ:g}] Hz"
+        )
+    if not (math.isfinite(args.lag_s) and args.lag_s > 0):
+        raise ValueError(f"--lag-s={args.lag_s!r}: expected a finite number > 0")
     if not (math.isfinite(args.duration) and args.duration >= 0):
         raise ValueError(f"--duration={args.duration!r}: expected a finite number >= 0 (0: never)")
     network = NetworkConditions(args.latency_s, args.loss, args.reorder)

@@ -150,6 +150,11 @@ class StreamerConfig:
 
 
 MIN_RATE_HZ, MAX_RATE_HZ = 10.0, 5000.0
+MAX_CONTROL_PERIOD_S = 10.0
+"""Longest control period (s): a cycle this long is already no closed loop, and 1e300
+overflowed the deadline arithmetic mid-run."""
+MAX_WAIT_S = 3600.0
+"""Longest ``ready_timeout_s`` / ``settle_timeout_s`` (s)."""
 """The streamer rates accepted (the dVRK streams at 100–1000 Hz)."""
 MAX_STALE_WINDOW_S = 0.5
 """``stale_after_periods / rate_hz`` beyond this is refused: a longer window lets the
@@ -373,6 +378,13 @@ class DvrkConfig:
         _positive(
             self, "control_period_s", "ready_timeout_s", "settle_tolerance_m", "settle_timeout_s"
         )
+        for name, hi in (
+            ("control_period_s", MAX_CONTROL_PERIOD_S),
+            ("ready_timeout_s", MAX_WAIT_S),
+            ("settle_timeout_s", MAX_WAIT_S),
+        ):
+            if getattr(self, name) > hi:
+                raise _bad("DvrkConfig", name, getattr(self, name), f"seconds in (0, {hi:g}]")
         for name in ("action_dim", "lost_frames_to_hold"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:

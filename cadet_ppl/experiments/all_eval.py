@@ -76,7 +76,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--skip",
         nargs="+",
         default=[],
-        choices=("modes", "manipulation", "baselines", "robustness"),
+        choices=PARTS,
     )
     return ap
 
@@ -114,9 +114,14 @@ def _sub_args(
     return parser.parse_args(argv + (extra or []))
 
 
+PARTS = ("modes", "manipulation", "baselines", "robustness")
+
+
 def check_args(args: argparse.Namespace) -> None:
     if args.trials is not None and args.trials < 1:
         raise ValueError(f"--trials={args.trials}: expected an integer >= 1")
+    if set(PARTS) <= set(args.skip):
+        raise ValueError(f"--skip {' '.join(args.skip)}: skips every part; nothing would run")
     ns = argparse.Namespace(
         trials=args.trials or 1,
         workers=args.workers,

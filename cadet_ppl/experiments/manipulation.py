@@ -111,7 +111,9 @@ def base_config(args: argparse.Namespace) -> CadetConfig:
     from cadet_ppl.baselines import check_extra
 
     path = getattr(args, "config", None)
-    cfg = load_config(path) if path else CadetConfig()
+    if path is not None and not str(path):
+        raise ValueError("--config: expected a TOML file path, got an empty string")
+    cfg = load_config(path) if path is not None else CadetConfig()
     check_extra(cfg)
     warn_narrow_workspace(cfg, getattr(args, "scenario", None))
     return cfg

@@ -285,3 +285,9 @@ def test_python_calibration_api_refuses_bad_arguments(tiny_log, fn, kw, match):
     f = cal.calibrate_svi if fn == "svi" else cal.calibrate_nuts
     with pytest.raises(ValueError, match=match):
         f(trials, **kw)
+
+
+def test_cli_refuses_a_trial_directory_given_twice(tiny_log):
+    """The same log twice pooled its responses twice ('from 2 trial(s)')."""
+    with pytest.raises(ValueError, match="given twice"):
+        cal.main([str(tiny_log), str(tiny_log)])
