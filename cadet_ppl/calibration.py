@@ -117,7 +117,7 @@ class CalibrationPriors:
 
 
 def _positive_number(v: Any) -> bool:
-    return (
+    return bool(
         isinstance(v, (int, float, np.floating))
         and not isinstance(v, bool)
         and math.isfinite(v)

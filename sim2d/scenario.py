@@ -94,7 +94,7 @@ def _check_types(obj: Any) -> None:
     hints = typing.get_type_hints(cls)
     for f in dataclasses.fields(obj):
         tp, value = hints[f.name], getattr(obj, f.name)
-        if dataclasses.is_dataclass(tp):
+        if isinstance(tp, type) and dataclasses.is_dataclass(tp):
             if not isinstance(value, tp):
                 raise ValueError(f"{f.name}: expected a {tp.__name__}, got {value!r}")
         else:

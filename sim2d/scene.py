@@ -233,9 +233,10 @@ class Scene:
         ``fixed_segment_mm`` stays where it was given), then on along the task
         direction while it would appear inside tissue."""
         c = self.setup.contact_node
-        fixed = len(self.setup.scenario.obstacle.fixed_segment_mm) == 4
-        shift = 0.0 if fixed else np.tile(self._positions[c] - self.setup.rest[c], 2)
-        seg = self.setup.obstacle + shift
+        assert self.setup.obstacle is not None  # only called with an obstacle pending
+        seg = np.array(self.setup.obstacle, dtype=np.float64)
+        if len(self.setup.scenario.obstacle.fixed_segment_mm) != 4:
+            seg = seg + np.tile(self._positions[c] - self.setup.rest[c], 2)
         tgt = self._positions[self.setup.n_proxy :]
         clear = (
             self.setup.scenario.simulation.node_radius_mm + self.setup.scenario.obstacle.radius_mm
