@@ -188,7 +188,7 @@ class CadetConfig:
     Proposition 1 such near-passive responses carry almost no mode information,
     while breathing and the noise in the measured Δg (which eq. L=1 treats as
     exact) bias them towards Decoupled; on pancreas_hard tuning seeds Coupled
-    trials ended Coupled 65 % → 100 % of the time."""
+    trials ended Coupled 45–65 % → 100 % of the time."""
     release_motion_mm: float = 1.8
     """Release test (mm; 0 is off, Algorithm 1). While the belief is confident
     (H(b) ≤ H_th) and its MAP mode is Decoupled or Blocked (the modes in which
@@ -277,8 +277,11 @@ class CadetConfig:
     one settlement window before it re-checks): on pancreas_weak tuning seeds,
     where an engaged obstacle reads as Decoupled, transient-block success 90 →
     100 % and final error 2.0 → 0.6 mm, identification unchanged; on pancreas and
-    pancreas_hard only adhesion-failure trials changed (4 pairs each, the mode
-    unchanged). Counted as ``rechecks`` (pairs), not as mode ``probes``."""
+    pancreas_hard the adhesion-failure trials got 4 pairs each (the mode
+    unchanged), 1–2 pancreas_hard persistent-block trials that read Decoupled
+    changed, and 3 pancreas_hard Blocked mode trials read as Decoupled got
+    re-checks (one re-identified; see the README). Counted as ``rechecks``
+    (pairs), not as mode ``probes``."""
     horizon: int = 10
     """T: MPC prediction horizon (eq. qp)."""
     control_weight: float = 1.0

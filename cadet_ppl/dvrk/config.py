@@ -30,11 +30,24 @@ Example ``dvrk.toml`` (every key is optional; shown with its default)::
 
     [features]
     source = "sim2d"             # or "video"
-    scenario = "pancreas"
+    scenario = "pancreas"        # sim2d: the scene
     mode = "coupled"
+    seed = 0
+    video = ""                   # video: a file path, or a camera index ("0")
+    proxy_region_px = [0, 0, 0, 0]    # video: (x0, y0, x1, y1), required for video
+    target_region_px = [0, 0, 0, 0]
+    n_points = 8                 # video: points tracked per region
+    mm_per_px = 0.1
+    origin_px = [0, 0]
+    desired_target_mm = []       # video: p_d (mm), 2·n_points numbers
 
     [fake]                       # an in-process FakeSocketStreamer instead of a robot
     enabled = false
+    lag_s = 0.01                 # the arm's pose lags its setpoint
+    latency_s = 0.0              # injected network faults, each direction
+    loss = 0.0
+    reorder = 0.0
+    seed = 0
 
 Units are part of every field name; metres at this boundary, millimetres in the
 controller (the plant converts).
