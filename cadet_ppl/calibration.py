@@ -197,7 +197,7 @@ class CalibrationResult:
 
     def effective_samples(self) -> dict[str, float]:
         """Effective sample size of each parameter's draws (one chain; 0 for a chain
-        that never moved). Meaningful for the NUTS result."""
+        that never moved, and at least 0). Meaningful for the NUTS result."""
         from pyro.ops.stats import effective_sample_size
 
         out = {}
@@ -207,7 +207,9 @@ class CalibrationResult:
                 out[k] = 0.0
                 continue
             ess = effective_sample_size(torch.as_tensor(x)[None], chain_dim=0, sample_dim=1)
-            out[k] = float(np.nan_to_num(float(ess), nan=0.0))
+            # the autocorrelation estimate of a short chain can make it negative:
+            # a chain that informative is none
+            out[k] = max(0.0, float(np.nan_to_num(float(ess), nan=0.0)))
         return out
 
     def config_fragment(

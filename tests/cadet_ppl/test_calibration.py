@@ -257,6 +257,10 @@ def test_effective_samples_of_a_mixing_chain():
     ess_walk = CalibrationResult("nuts", summ, walk, 1, 30, 5.0).effective_samples()
     assert all(250 < v < 600 for v in ess_iid.values())
     assert all(v < 40 for v in ess_walk.values())
+    # Pyro's estimate of a 5-draw chain can be negative (-39 for this one): read as 0
+    short = {k: np.random.default_rng(0).normal(size=(3, 5))[2] for k in iid}
+    ess_short = CalibrationResult("nuts", summ, short, 1, 30, 5.0).effective_samples()
+    assert all(v == 0.0 for v in ess_short.values())
 
 
 @pytest.mark.parametrize(
