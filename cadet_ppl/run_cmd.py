@@ -273,6 +273,7 @@ def main(argv: list[str]) -> int:
         scenarios=current_first(spec.scenario, scenario_names()),
         modes=current_first(spec.mode, MODE_CHOICES),
         policies=current_first(cfg.policy, POLICIES),
+        entropy_threshold=cfg.entropy_threshold,
     )
     viewer.on_restart(requested.update)
     try:

@@ -25,11 +25,13 @@ function                           paper figure
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from matplotlib import patheffects
 from matplotlib.collections import LineCollection
 from matplotlib.figure import Figure
 from numpy.typing import ArrayLike, NDArray
@@ -72,6 +74,18 @@ def _save(fig: Figure, out_base: str | Path) -> list[Path]:
         with atomic_output(path) as tmp:
             fig.savefig(tmp, format=path.suffix[1:], dpi=dpi, bbox_inches="tight")
     return paths
+
+
+_STYLES: tuple[Any, ...] = ("-", "--", ":", "-.")
+
+
+def line_style(i: int) -> Any:
+    """A line style distinct for every index: the four named ones, then dash patterns
+    (on, off) that no earlier index uses."""
+    if i < len(_STYLES):
+        return _STYLES[i]
+    k = i - len(_STYLES)
+    return (0, (1.0 + 2.0 * (k // 2), 1.5, 1.0, 1.5) if k % 2 else (6.0 + 2.0 * k, 2.0))
 
 
 def _color(name: str, i: int) -> str:
@@ -125,12 +139,31 @@ def plot_belief_error(
             label="probe",
         )
     ax2 = ax.twinx()
-    ax2.plot(t, np.asarray(error, float), color="red", lw=1.8, label=r"$e_t$")
+    err = np.asarray(error, float)
+    ax2.plot(
+        t,
+        err,
+        color="red",
+        lw=1.8,
+        label=r"$e_t$",
+        path_effects=[patheffects.withStroke(linewidth=3.6, foreground="white")],
+    )
     ax2.set_ylabel(r"Shape error $e_t$ (mm)", color="red")
-    ax2.set_ylim(bottom=0)
+    top = float(np.nanmax(err)) if np.isfinite(err).any() else 0.0
+    # from 0 with a margin of the whole span, so a nearly constant e_t (a Decoupled
+    # trial) is not drawn along the top edge, under the probe ticks
+    ax2.set_ylim(0, 1.15 * top if top > 0 else 1.0)
     handles, labels = ax.get_legend_handles_labels()
     h2, l2 = ax2.get_legend_handles_labels()
-    ax.legend(handles + h2, labels + l2, loc="upper right", fontsize=7, ncol=5, framealpha=0.8)
+    ax.legend(  # below the axes: it covers no data
+        handles + h2,
+        labels + l2,
+        loc="upper center",
+        bbox_to_anchor=(0.5, -0.2),
+        fontsize=7,
+        ncol=5,
+        frameon=False,
+    )
     if title:
         ax.set_title(title)
     return _save(fig, out_base)
@@ -153,7 +186,6 @@ def plot_entropy_modes(
     """
     fig = Figure(figsize=(6.4, 3.2))
     ax = fig.add_subplot()
-    styles = ("-", "--", ":", "-.")
     variants: list[str] = []
     for mi, (mode, by_variant) in enumerate(curves.items()):
         key = str(mode).lower()
@@ -164,14 +196,14 @@ def plot_entropy_modes(
                 variants.append(variant)
             mean, sd = _mean_band(h)
             tt = np.asarray(t, float)
-            ax.plot(tt, mean, styles[variants.index(variant) % 4], color=color, lw=1.6)
+            ax.plot(tt, mean, linestyle=line_style(variants.index(variant)), color=color, lw=1.6)
             if sd is not None:
                 ax.fill_between(tt, mean - sd, mean + sd, color=color, alpha=0.12, lw=0)
     for k, name in enumerate(MODE_LABELS):
         if any(str(m).lower() in (MODE_NAMES[k], str(k)) for m in curves):
             ax.plot([], [], "-", color=MODE_COLORS[k], label=name)
     for vi, variant in enumerate(variants):
-        ax.plot([], [], styles[vi % 4], color="k", label=variant)
+        ax.plot([], [], linestyle=line_style(vi), color="k", label=variant)
     if threshold is not None:
         ax.axhline(threshold, color="0.5", ls=":", lw=1)
     ax.set_xlabel("Time (s)")
@@ -351,10 +383,15 @@ def lambda_sensitivity_table(rows: Sequence[Mapping[str, float]]) -> str:
         r"\hline",
     ]
     for r in rows:
+        mean, sd = r["conv_time_mean"], r.get("conv_time_std", float("nan"))
+        conv = (
+            "never converged"
+            if not math.isfinite(mean)
+            else (f"${mean:.1f} \\pm {sd:.1f}$" if math.isfinite(sd) else f"${mean:.1f}$")
+        )
         lines.append(
             f"${r['lambda_b']:g}$ & ${r['accuracy']:.1f}$ & ${r['blocked_recall']:.1f}$"
-            f" & ${r['b_to_d']:.1f}$ & ${r['conv_time_mean']:.1f} \\pm "
-            f"{r.get('conv_time_std', float('nan')):.1f}$ \\\\"
+            f" & ${r['b_to_d']:.1f}$ & {conv} \\\\"
         )
     lines += [r"\hline", r"\end{tabular}"]
     return "\n".join(lines) + "\n"
@@ -383,6 +420,19 @@ def plot_lambda_sensitivity(
     mean = np.array([rows[j]["conv_time_mean"] for j in order], float)
     sd = np.array([rows[j].get("conv_time_std", 0.0) for j in order], float)
     ax2.errorbar(lam[order], mean, yerr=np.nan_to_num(sd), fmt="s-", color="k", capsize=3, ms=4)
+    ax2.set_xlim(ax.get_xlim())  # the same λ_b axis, whatever converged
+    never = ~np.isfinite(mean)
+    if never.any():
+        ax2.text(
+            0.5,
+            0.5,
+            "never converged at λ_b = " + ", ".join(f"{v:g}" for v in lam[order][never]),
+            transform=ax2.transAxes,
+            ha="center",
+            va="center",
+            fontsize=7,
+            wrap=True,
+        )
     ax2.set_xlabel(r"$\lambda_{\mathrm{b}}$")
     ax2.set_ylabel("Belief conv. time (s)")
     fig.tight_layout()

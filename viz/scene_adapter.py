@@ -231,6 +231,17 @@ def _vec2(value: Any) -> Array | None:
     return arr[:2].copy() if arr.size >= 2 and np.isfinite(arr[:2]).all() else None
 
 
+def _node_indices(value: Any) -> NDArray[np.int64] | None:
+    """``value`` as a flat array of node indices; None when absent or not indices (a
+    damaged entry is not drawn, like a missing one)."""
+    if value is None:
+        return None
+    try:
+        return np.asarray(value, dtype=np.int64).ravel()
+    except (TypeError, ValueError, OverflowError):
+        return None
+
+
 def adapt_scene(snapshot: dict[str, Any] | None) -> SceneDrawing:
     """Build a :class:`SceneDrawing` from a scene snapshot dict (missing keys are skipped)."""
     snap = snapshot or {}
@@ -256,9 +267,8 @@ def adapt_scene(snapshot: dict[str, Any] | None) -> SceneDrawing:
     )
     grasper = _vec2(_get(snap, "grasper_position", "grasper.position", "grasper"))
     if grasper is None and proxy.shape[0]:
-        idx = _get(snap, "grasped_nodes", "grasped", "grasper.nodes")
+        idx = _node_indices(_get(snap, "grasped_nodes", "grasped", "grasper.nodes"))
         if idx is not None:
-            idx = np.asarray(idx, dtype=np.int64).ravel()
             idx = idx[(idx >= 0) & (idx < proxy.shape[0])]
             if idx.size:
                 grasper = proxy[idx].mean(axis=0)
@@ -323,9 +333,8 @@ def snapshot_from_log(
         adh = snap.get("adhesion")
         if isinstance(adh, dict) and adh.get("pairs") is not None:
             snap["adhesion"] = _restretch(adh, static or {}, snap)
-        grasped = _get(snap, "grasped_nodes", "grasped")
-        if grasped is not None:
-            idx = np.asarray(grasped, dtype=np.int64).ravel()
+        idx = _node_indices(_get(snap, "grasped_nodes", "grasped"))
+        if idx is not None:
             proxy = snap["proxy_nodes"]
             if idx.size and (idx >= 0).all() and (idx < proxy.shape[0]).all():
                 snap["grasper_position"] = proxy[idx].mean(axis=0)

@@ -58,7 +58,8 @@ class LiveTimeline:
     """Frames appended by the controller thread; reads are lock-protected copies.
 
     ``max_scenes`` bounds memory: older frames keep their scalars but lose
-    their scene snapshot (they then show the nearest later snapshot).
+    their scene snapshot (they then show the nearest earlier snapshot kept, or,
+    for the oldest frames, the nearest later one).
     """
 
     def __init__(self, max_scenes: int = 20000) -> None:
@@ -139,8 +140,10 @@ class LiveTimeline:
             if i in self._scenes:
                 snap = self._scenes[i]
             else:
-                later = [k for k in self._scenes if k <= i]
-                snap = self._scenes[max(later)] if later else None
+                earlier = [k for k in self._scenes if k <= i]
+                later = [k for k in self._scenes if k > i]
+                near = max(earlier) if earlier else (min(later) if later else None)
+                snap = self._scenes[near] if near is not None else None
             info = self._info[i] if 0 <= i < len(self._info) else {}
         if snap is None:
             return None

@@ -237,8 +237,9 @@ class _Viewer:
         with self.server.atomic():
             if key != self._shown:
                 self._shown = key
-                self.scene.draw(adapt_scene(self.timeline.scene(i)))
+                # the panel first: a scene that cannot be drawn must not blank it too
                 self.panel.show_frame(self.timeline.info(i), i, n, self.timeline.summary)
+                self.scene.draw(adapt_scene(self.timeline.scene(i)))
                 self.stats["scene_updates"] += 1
                 drew = True
             if plots_due:
@@ -294,6 +295,18 @@ class _Viewer:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def trial_entropy_threshold(trial: Any) -> float:
+    """H_th of a logged trial: its summary's ``config.entropy_threshold``, else the
+    default (0.25 nat)."""
+    from cadet_ppl.config import CadetConfig
+
+    cfg = trial.summary.get("config") if isinstance(trial.summary, dict) else None
+    v = cfg.get("entropy_threshold") if isinstance(cfg, dict) else None
+    if isinstance(v, (int, float)) and not isinstance(v, bool) and v > 0:
+        return float(v)
+    return CadetConfig.entropy_threshold
 
 
 class LocalLiveViewer(_Viewer):
@@ -370,6 +383,8 @@ class LocalLiveViewer(_Viewer):
         with self._lock:
             self._seek(0)
             self.follow = True
+            if self.panel.follow is not None:
+                self.panel.follow.value = True  # the checkbox says what the viewer does
         self._wake.set()
 
     def on_restart(self, callback: Callable[[dict[str, Any]], Any]) -> Callable[..., Any]:
@@ -395,7 +410,7 @@ class ReplayViewer(_Viewer):
         scene_hz: float = 25.0,
         plot_hz: float = 4.0,
         mm_per_unit: float = 100.0,
-        entropy_threshold: float = 0.25,
+        entropy_threshold: float | None = None,
         verbose: bool = True,
         autoplay: bool = True,
     ) -> None:
@@ -403,6 +418,8 @@ class ReplayViewer(_Viewer):
             from cadet_ppl.trial_log import load_trial
 
             trial = load_trial(trial)
+        if entropy_threshold is None:  # the trial's own H_th (its summary's config)
+            entropy_threshold = trial_entropy_threshold(trial)
         super().__init__(
             LogTimeline(trial),
             live=False,

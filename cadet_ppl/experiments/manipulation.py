@@ -338,10 +338,20 @@ def paired_table(
     return lines
 
 
+def cycle_times(results: list[dict[str, Any]], n: int) -> list[float]:
+    """The times of ``n`` cycles: the longest trial's own ``t`` curve (every trial of a
+    suite starts at 0 with the scene's control period), extended at its period."""
+    ts = max((list(r["curves"].get("t") or []) for r in results), key=len, default=[])
+    period = ts[1] - ts[0] if len(ts) > 1 else 0.1
+    last = ts[-1] if ts else -period
+    t = ts[:n] + [last + period * (k + 1) for k in range(n - len(ts[:n]))]
+    return np.round(np.asarray(t, float), 6).tolist()
+
+
 def mean_curve(
-    results: list[dict[str, Any]], column: str, period_s: float = 0.1, pad: bool = True
+    results: list[dict[str, Any]], column: str, pad: bool = True
 ) -> dict[str, list[float]]:
-    """Mean and sd of a per-cycle column against time.
+    """Mean and sd of a per-cycle column against time (:func:`cycle_times`).
 
     ``pad``: a trial that ended holds its last value to the longest trial's end
     (a state such as the shape error); otherwise a trial counts only while it
@@ -355,7 +365,7 @@ def mean_curve(
         return {"t": [], "mean": [], "sd": []}
     n = max(len(c) for c in curves)
     arr = np.array([c + [c[-1] if pad else None] * (n - len(c)) for c in curves], float)
-    t = (np.arange(n) * period_s).round(6).tolist()
+    t = cycle_times(results, n)
     if pad:
         return {"t": t, "mean": np.nanmean(arr, 0).tolist(), "sd": np.nanstd(arr, 0).tolist()}
     counted = np.isfinite(arr).any(axis=0)

@@ -23,6 +23,7 @@ from cadet_ppl.experiments.manipulation import (
     check_distinct,
     check_executor,
     check_int,
+    cycle_times,
 )
 from cadet_ppl.experiments.report import (
     check_out_path,
@@ -99,6 +100,7 @@ def aggregate(results: list[dict[str, Any]], config: CadetConfig) -> dict[str, A
     return {
         "policy": config.policy,
         "lambda_b": config.lambda_b,
+        "entropy_threshold": config.entropy_threshold,
         "trials": n,
         "accuracy": float(np.trace(mat) / n) if n else None,
         "accuracy_ci95": wilson_interval(float(np.trace(mat)), n),
@@ -130,7 +132,7 @@ def entropy_curves(results: list[dict[str, Any]]) -> dict[str, Any]:
         n = max(len(c) for c in curves)
         arr = np.array([c + [c[-1]] * (n - len(c)) for c in curves])
         out[m] = {
-            "t": (np.arange(n) * 0.1).tolist(),
+            "t": cycle_times([r for r in results if r["true_mode"] == m], n),
             "mean": arr.mean(0).tolist(),
             "sd": arr.std(0).tolist(),
         }
@@ -245,7 +247,8 @@ def write_figures(
                 f" λ_b={s['lambda_b']:g}" if len(args_lambdas(suites)) > 1 else ""
             )
             curves.setdefault(mode, {})[label] = (np.array(c["t"]), np.array(c["mean"]))
-    paths += figures.plot_entropy_modes(curves, fig_dir / "entropy")
+    h_th = next(iter(suites.values())).get("entropy_threshold", CadetConfig.entropy_threshold)
+    paths += figures.plot_entropy_modes(curves, fig_dir / "entropy", threshold=h_th)
     first = next(iter(per_trial.values()))
     for mode in MODES:
         r = next((r for r in first if r["true_mode"] == mode), None)

@@ -597,7 +597,7 @@ def write_figures(out: Path, summary: dict[str, Any]) -> list[Path]:
 def _at(curve: dict[str, list[float]], t: float) -> str:
     if not curve["t"]:
         return "–"
-    k = min(int(round(t / 0.1)), len(curve["t"]) - 1)
+    k = min(int(np.searchsorted(np.asarray(curve["t"], float), t - 1e-9)), len(curve["t"]) - 1)
     return f"{curve['mean'][k]:.1f}"
 
 

@@ -142,3 +142,56 @@ def test_a_failed_figure_write_keeps_the_previous_files(tmp_path, monkeypatch):
     assert exc.value.filename == str(png)  # the CLI's one line names the output
     assert (png.read_bytes(), pdf.read_bytes()) == good
     assert sorted(p.name for p in tmp_path.iterdir()) == ["f.pdf", "f.png"]  # no temporaries
+
+
+def test_lambda_sensitivity_says_never_converged_and_styles_stay_distinct(tmp_path):
+    """NaN convergence times left a blank panel on a -0.05..0.05 axis and "nan ± nan"
+    in the table; a fifth variant reused the first one's line style."""
+    rows = [
+        dict(
+            lambda_b=lb,
+            accuracy=50.0,
+            blocked_recall=0.0,
+            b_to_d=100.0,
+            conv_time_mean=m,
+            conv_time_std=s,
+        )
+        for lb, m, s in [(0.3, float("nan"), float("nan")), (0.5, 1.5, float("nan"))]
+    ]
+    paths = figures.plot_lambda_sensitivity(rows, tmp_path / "lam")
+    tex = paths[2].read_text()
+    assert "nan" not in tex and "never converged" in tex and "$1.5$" in tex
+    styles = [str(figures.line_style(i)) for i in range(12)]
+    assert len(set(styles)) == 12
+
+
+def test_belief_error_axis_shows_a_nearly_constant_error(tmp_path):
+    """A Decoupled trial's e_t (25.9-26.1 mm) sat in the top 1 % of its axis, under
+    the probe ticks and the legend."""
+    from matplotlib.figure import Figure
+
+    seen = {}
+    real = Figure.savefig
+
+    def spy(self, *args, **kwargs):
+        seen["ylim"] = self.axes[1].get_ylim()
+        seen["legend_y"] = (
+            self.axes[0]
+            .get_legend()
+            .get_bbox_to_anchor()
+            .transformed(self.axes[0].transAxes.inverted())
+            .y0
+        )
+        return real(self, *args, **kwargs)
+
+    t = np.arange(40) * 0.1
+    b = np.tile([0.9, 0.05, 0.05], (40, 1))
+    err = 26.0 + 0.1 * np.sin(t)
+    Figure.savefig = spy
+    try:
+        figures.plot_belief_error(t, b, err, tmp_path / "be", kind=np.zeros(40, int))
+    finally:
+        Figure.savefig = real
+    lo, hi = seen["ylim"]
+    assert lo == 0.0 and err.max() < 0.9 * hi  # well below the top edge
+    assert seen["legend_y"] < 0  # below the axes

@@ -202,3 +202,58 @@ def test_the_live_viewers_socket_folder_is_gone_once_it_runs():
         v.flush()
     finally:
         v.close()
+
+
+def test_replay_draws_the_trials_own_entropy_threshold(tmp_path, trial_dir):
+    """The H_th line was 0.25 whatever the trial's config said."""
+    import json
+    import shutil
+
+    d = tmp_path / "t"
+    shutil.copytree(trial_dir, d)
+    summary = json.loads((d / "summary.json").read_text())
+    summary.setdefault("config", {})["entropy_threshold"] = 0.6
+    (d / "summary.json").write_text(json.dumps(summary))
+    v = ReplayViewer(d, port=0, verbose=False, autoplay=False)
+    try:
+        v.render_once(force_plots=True)
+        assert set(np.asarray(v.panel.entropy_plot.data[2]).tolist()) == {0.6}
+    finally:
+        v.close()
+
+
+def test_a_damaged_scene_entry_still_shows_the_panel(tmp_path, trial_dir):
+    """grasped_nodes = "a" raised in the scene adapter every frame, before the panel
+    was drawn: the status table stayed empty."""
+    import json
+    import shutil
+
+    d = tmp_path / "t"
+    shutil.copytree(trial_dir, d)
+    scene = json.loads((d / "scene.json").read_text())
+    scene["grasped_nodes"] = "a"
+    (d / "scene.json").write_text(json.dumps(scene))
+    v = ReplayViewer(d, port=0, verbose=False, autoplay=False)
+    try:
+        v.seek(5)
+        v.render_once(force_plots=True)
+        assert v.stats["scene_updates"] == 1 and v.panel.scrub.value == 5
+    finally:
+        v.close()
+
+
+def test_restart_ticks_follow_live_and_old_frames_keep_a_scene(live_viewer):
+    """reset() set follow without the checkbox; frames whose snapshot was dropped
+    drew nothing though the docstring promised the nearest snapshot."""
+    from viz.timeline import LiveTimeline
+
+    for frame in synthetic_frames(5, seed=1):
+        live_viewer.publish(frame)
+    live_viewer.pause()
+    assert live_viewer.panel.follow.value is False
+    live_viewer.reset()
+    assert live_viewer.follow and live_viewer.panel.follow.value is True
+    tl = LiveTimeline(max_scenes=5)
+    for frame in synthetic_frames(20, seed=2):
+        tl.append(frame)
+    assert all(tl.scene(i) is not None for i in (0, 10, 14, 19))

@@ -202,3 +202,23 @@ def test_the_paper_column_is_empty_where_the_paper_reports_no_such_setting():
     assert (r["accuracy"], r["blocked_to_decoupled"], r["probe_count"]) == (0.993, 0.0, [6.7, 1.1])
     assert paper_row("random", 0.4)["accuracy"] == 0.94
     assert paper_row("none", 0.4) == {"blocked_to_decoupled": 0.92}
+
+
+def test_curves_take_the_trials_own_times():
+    """The entropy, DTR and error curves assumed a 0.1 s cycle: a 0.2 s scene's
+    5.8 s trial was drawn ending at 2.9 s."""
+    from cadet_ppl.experiments.manipulation import cycle_times, mean_curve
+    from cadet_ppl.experiments.modes import entropy_curves
+
+    def trial(n):
+        t = [0.2 * k for k in range(n)]
+        return {
+            "true_mode": "coupled",
+            "curves": {"t": t, "entropy": [1.0] * n, "error": [2.0] * n},
+        }
+
+    results = [trial(30), trial(12)]
+    assert entropy_curves(results)["coupled"]["t"][-1] == 5.8
+    assert mean_curve(results, "error")["t"][-1] == 5.8
+    assert cycle_times([trial(3)], 5) == [0.0, 0.2, 0.4, 0.6, 0.8]
+    assert cycle_times([], 3) == [0.0, 0.1, 0.2]
