@@ -74,7 +74,11 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="serve for this many seconds (>= 0), then exit (default: until Ctrl-C)",
     )
-    p.add_argument("--no-autoplay", action="store_true", help="start paused at cycle 0")
+    p.add_argument(
+        "--no-autoplay",
+        action="store_true",
+        help="start paused at cycle 0 (default: play from cycle 0 when the first page opens)",
+    )
     p.add_argument("--speed", type=positive, default=1.0, help="playback speed (x real time, > 0)")
     return p
 

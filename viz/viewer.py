@@ -102,7 +102,8 @@ class _Viewer:
         self._wake = threading.Event()
         self._stop = threading.Event()
         self.cursor = 0
-        self.playing = not live
+        self._autoplay_pending = False  # ReplayViewer: play at the first page load
+        self.playing = False
         self.follow = live
         self.speed = 1.0
         self._play_time: float | None = None
@@ -161,6 +162,7 @@ class _Viewer:
 
     def _transport(self, action: str) -> None:
         with self._lock:
+            self._autoplay_pending = False  # someone is driving: no autoplay later
             if action == "Play":
                 n = len(self.timeline)
                 if self.cursor >= n - 1 and not self.live:
@@ -186,12 +188,14 @@ class _Viewer:
 
     def step(self, k: int = 1) -> None:
         with self._lock:
+            self._autoplay_pending = False
             self.playing, self.follow = False, False
             self._seek(self.cursor + k)
         self._wake.set()
 
     def seek(self, i: int) -> None:
         with self._lock:
+            self._autoplay_pending = False
             self.playing, self.follow = False, False
             self._seek(i)
         self._wake.set()
@@ -432,6 +436,17 @@ class ReplayViewer(_Viewer):
             label="CADeT replay",
             panel_kwargs=dict(entropy_threshold=entropy_threshold),
         )
-        with self._lock:
-            self.playing = autoplay
+        # autoplay starts at the first page load, not at server start: a replay
+        # that plays to nobody is over before anyone sees it
+        self._autoplay_pending = bool(autoplay)
+
+        @self.server.on_client_connect
+        def _(client: Any) -> None:
+            with self._lock:
+                if self._autoplay_pending:
+                    self._autoplay_pending = False
+                    self._seek(0)
+                    self.playing = True
+            self._wake.set()
+
         self._wake.set()

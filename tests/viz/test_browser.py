@@ -145,3 +145,19 @@ def test_live_page_and_restart(browser, tmp_path):
         assert browser.foreign_requests() == []
     finally:
         v.close()
+
+
+def test_autoplay_starts_at_the_first_page_load(browser, trial_dir):
+    """Autoplay started at server start: a page opened a few seconds later found the
+    replay nearly over."""
+    v = ReplayViewer(trial_dir, host="127.0.0.1", port=0, verbose=False)
+    try:
+        time.sleep(1.0)
+        assert not v.playing and v.cursor == 0  # nobody is watching yet
+        browser.navigate(v.url)
+        deadline = time.monotonic() + 40
+        while not v.playing and time.monotonic() < deadline:
+            browser.pump(0.2)
+        assert v.playing
+    finally:
+        v.close()
