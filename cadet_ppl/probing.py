@@ -167,7 +167,8 @@ def _check_task_direction(task_direction: Any, m: int) -> Array | None:
 
 def uniform_in_ball(m: int, rng: np.random.Generator) -> Array:
     """One point uniform over the unit ball of R^m: a uniform direction on S^{m−1}
-    times a radius U^{1/m}, U ~ U(0, 1) (the random policy's U_probe, scaled by ε_probe)."""
+    times a radius U^{1/m}, U ~ U(0, 1) (scaled by ε_probe, the random policy's draw
+    from U_probe = {‖δu‖₂ ≤ ε_probe} of eq. eig_action)."""
     _check_rng(rng)
     require_int("m", m, 1)
     z = rng.standard_normal(m)
@@ -582,12 +583,7 @@ class Prober:
             raise ValueError(
                 f"likelihood: expected a CompiledLikelihood, got {type(likelihood).__name__}"
             )
-        if (
-            isinstance(n_candidates, bool)
-            or not isinstance(n_candidates, (int, np.integer))
-            or n_candidates < 1
-        ):
-            raise ValueError(f"n_candidates={n_candidates!r}: expected an integer >= 1")
+        require_int("n_candidates", n_candidates, 1)
         mag = float(magnitude) if isinstance(magnitude, (int, float, np.floating)) else math.nan
         if not (math.isfinite(mag) and mag > 0):
             raise ValueError(f"magnitude={magnitude!r}: expected a finite number > 0 (mm)")
@@ -597,8 +593,7 @@ class Prober:
         tilt = float(max_tilt_deg)
         if not (0.0 <= tilt <= 90.0):
             raise ValueError(f"max_tilt_deg={max_tilt_deg!r}: expected a number in [0, 90]")
-        if isinstance(n_mc, bool) or not isinstance(n_mc, (int, np.integer)) or n_mc < 2:
-            raise ValueError(f"n_mc={n_mc!r}: expected an integer >= 2")
+        require_int("n_mc", n_mc, 2)
         if random_set not in RANDOM_PROBES:
             raise ValueError(
                 f"random_set={random_set!r}: expected one of {', '.join(RANDOM_PROBES)}"
@@ -671,10 +666,10 @@ class Prober:
             _check_matrix("var_J", var_J, (n_p, n_g), nonneg=True)
             if self.random_set == "feasible_set":
                 _check_task_direction(task_direction, self.m)  # unused, but checked alike
-                U = self.magnitude * uniform_in_ball(self.m, self.rng)[None]
+                U, i = self.magnitude * uniform_in_ball(self.m, self.rng)[None], 0
             else:
                 U = self.candidates(task_direction)
-            i = int(self.rng.integers(U.shape[0])) if U.shape[0] > 1 else 0
+                i = int(self.rng.integers(self.n_candidates))
             s = np.full(U.shape[0], np.nan)
         else:
             U = self.candidates(task_direction)

@@ -127,16 +127,21 @@ def check_args(args: argparse.Namespace) -> None:
             "without adhesion is --mode decoupled)"
         )
     if args.out is not None:
-        out = check_out_path("--out", args.out)
-        taken = [n for n in TRIAL_FILES if (out / n).exists() and not (out / n).is_file()]
-        if taken:
-            raise ValueError(f"--out {str(out)!r}: holds a non-file named {taken[0]!r}")
+        _refuse_taken(check_out_path("--out", args.out), TRIAL_FILES)
     if getattr(args, "config", None) is not None and not str(args.config):
         raise ValueError("--config: expected a TOML file path, got an empty string")
 
 
 TRIAL_FILES = ("cycles.npz", "scene.json", "summary.json")
 """What ``cadet run --out DIR`` writes into DIR."""
+
+
+def _refuse_taken(out: Path, names: Any) -> None:
+    """ValueError naming ``--out`` when one of ``names`` is taken in ``out`` by
+    anything but a regular file (a file there is replaced)."""
+    taken = [n for n in names if (out / n).exists() and not (out / n).is_file()]
+    if taken:
+        raise ValueError(f"--out {str(out)!r}: holds a non-file named {taken[0]!r}")
 
 
 def make_config(args: argparse.Namespace) -> CadetConfig:
@@ -386,9 +391,7 @@ def write_trial_dir(out: Path, summary: dict[str, Any], rec: Any, plant: Any) ->
     with tempfile.TemporaryDirectory(dir=out.parent, prefix=f".{out.name[:32]}.") as tmp:
         rec.write(tmp, summary, scene=scene, extra_arrays=extra)
         files = sorted(Path(tmp).iterdir())
-        taken = [f.name for f in files if (out / f.name).exists() and not (out / f.name).is_file()]
-        if taken:
-            raise ValueError(f"--out {str(out)!r}: holds a non-file named {taken[0]!r}")
+        _refuse_taken(out, [f.name for f in files])
         out.mkdir(exist_ok=True)
         for f in files:
             f.replace(out / f.name)

@@ -164,7 +164,9 @@ fixed values): a file without them resumes as if it had them."""
 def _former_random_probes(config: dict[str, Any]) -> str:
     """``random_probes`` of a file written before the field: the former draw (one of
     the candidates) ran only under ``policy = "random"``; for any other policy the
-    field changes nothing, so the file reads as the default."""
+    field changes nothing, so the file reads as the default. (Every such file
+    predates :data:`TRIAL_SCHEMA` 4 and is rerun for that already; this keeps a
+    hand-edited current file honest.)"""
     return "candidates" if config.get("policy") == "random" else "feasible_set"
 
 
@@ -179,7 +181,8 @@ def _stored_config(stored: dict[str, Any]) -> Any:
 def _former_rule(stored: dict[str, Any]) -> bool:
     """A file its configuration record cannot tell from a current one, but which ran
     a rule since changed: under ``policy = "none"`` coupling-excitation probes
-    used to fire (they no longer do; a file that made none ran as now)."""
+    used to fire (they no longer do; a file that made none ran as now). Like
+    :func:`_former_random_probes`, superseded for real files by schema 4."""
     config = stored.get("config")
     return (
         isinstance(config, dict)
