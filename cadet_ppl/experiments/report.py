@@ -114,7 +114,7 @@ def check_out_path(
         raise ValueError(f"{flag} {str(p)!r}: cannot be used ({exc.strerror or exc})") from None
 
 
-def _check_out_path(flag: str, p: Path, directory: bool, staged: bool = False) -> Path:
+def _check_out_path(flag: str, p: Path, directory: bool, staged: bool) -> Path:
     if directory and p.exists() and not p.is_dir():
         raise ValueError(f"{flag} {str(p)!r}: expected a directory path, got an existing file")
     if not directory and p.is_dir():

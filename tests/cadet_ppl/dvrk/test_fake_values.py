@@ -23,15 +23,6 @@ def servo(t, cmd="servo_cp"):
     ).encode()
 
 
-def wait_for(cond, timeout=2.0):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if cond():
-            return True
-        time.sleep(0.005)
-    return cond()
-
-
 def test_goals_ignored_before_homing(fake_factory):
     fk = fake_factory(enabled=True, homed=False)
     fk.handle_datagram(servo([0.01, 0, -0.1]), ADDR)
